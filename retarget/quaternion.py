@@ -124,11 +124,14 @@ def to_euler(q: np.ndarray, order: str) -> np.ndarray:
     m = to_matrix(q)
     i, j, k = (_AXIS_INDEX[a] for a in order)
     sign = 1.0 if (j - i) % 3 == 1 else -1.0  # +1 for the cyclic orders XYZ, YZX, ZXY
-    middle = np.arcsin(np.clip(sign * m[..., i, k], -1.0, 1.0))
+    # cos(middle) from the two other entries of row i: atan2 stays accurate next to +-pi/2, where arcsin does not.
+    cos_middle = np.hypot(m[..., i, i], m[..., i, j])
+    middle = np.arctan2(sign * m[..., i, k], cos_middle)
     first = np.arctan2(-sign * m[..., j, k], m[..., k, k])
     last = np.arctan2(-sign * m[..., i, j], m[..., i, i])
-    # Gimbal lock: the first and last axes coincide; put the whole turn on the first angle.
-    locked = np.abs(sign * m[..., i, k]) > 1.0 - 1e-9
+    # Gimbal lock: the first and last axes coincide; put the whole turn on the first angle. The threshold
+    # balances the error of that assumption (~cos_middle) against the rounding in first/last (~1e-16/cos_middle).
+    locked = cos_middle < 2e-8
     if np.any(locked):
         first_locked = np.arctan2(sign * m[..., k, j], m[..., j, j])
         first = np.where(locked, first_locked, first)

@@ -24,23 +24,39 @@ def _bracket(num_frames: int, src_fps: float, times_s: np.ndarray) -> tuple[np.n
     return lo, hi, pos - lo
 
 
-def resample_linear(values: np.ndarray, src_fps: float, dst_fps: float) -> np.ndarray:
-    """Linearly resample ``values (T, ...)`` from ``src_fps`` to ``dst_fps`` by time (first frame at t=0)."""
+def _output_times_s(num_frames: int, src_fps: float, dst_fps: float, out_frames: int | None) -> np.ndarray:
+    if out_frames is None:
+        return resampled_times_s(num_frames, src_fps, dst_fps)
+    if out_frames < 1:
+        raise ValueError(f"out_frames must be at least 1, got {out_frames}")
+    return np.arange(out_frames) / dst_fps
+
+
+def resample_linear(
+    values: np.ndarray, src_fps: float, dst_fps: float, out_frames: int | None = None
+) -> np.ndarray:
+    """Linearly resample ``values (T, ...)`` from ``src_fps`` to ``dst_fps`` by time (first frame at t=0).
+
+    ``out_frames`` fixes the output length (times past the input's end hold its last frame); by default the
+    output covers the input's duration.
+    """
     values = np.asarray(values, dtype=np.float64)
-    if src_fps == dst_fps:
+    if src_fps == dst_fps and out_frames in (None, len(values)):
         return values.copy()
-    times_s = resampled_times_s(len(values), src_fps, dst_fps)
+    times_s = _output_times_s(len(values), src_fps, dst_fps, out_frames)
     lo, hi, frac = _bracket(len(values), src_fps, times_s)
     frac = frac.reshape((-1,) + (1,) * (values.ndim - 1))
     return values[lo] * (1.0 - frac) + values[hi] * frac
 
 
-def resample_quaternions(q: np.ndarray, src_fps: float, dst_fps: float) -> np.ndarray:
-    """Resample unit quaternions ``(T, ..., 4)`` by time with slerp."""
+def resample_quaternions(
+    q: np.ndarray, src_fps: float, dst_fps: float, out_frames: int | None = None
+) -> np.ndarray:
+    """Resample unit quaternions ``(T, ..., 4)`` by time with slerp (``out_frames`` as in `resample_linear`)."""
     q = np.asarray(q, dtype=np.float64)
-    if src_fps == dst_fps:
+    if src_fps == dst_fps and out_frames in (None, len(q)):
         return q.copy()
-    times_s = resampled_times_s(len(q), src_fps, dst_fps)
+    times_s = _output_times_s(len(q), src_fps, dst_fps, out_frames)
     lo, hi, frac = _bracket(len(q), src_fps, times_s)
     frac = np.broadcast_to(frac.reshape((-1,) + (1,) * (q.ndim - 2)), (len(frac),) + q.shape[1:-1])
     return quaternion.slerp(q[lo], q[hi], frac)

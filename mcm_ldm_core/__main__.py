@@ -1,0 +1,7 @@
+"""``python -m mcm_ldm_core`` runs the ``mcm-ldm`` command line."""
+
+import sys
+
+from .cli import main
+
+sys.exit(main())
