@@ -73,17 +73,17 @@ import numpy as np
 from .smpl22 import JOINT_INDEX, JOINT_NAMES, NUM_JOINTS, PARENTS
 
 __all__ = [
-    "REQUIRED_JOINTS",
     "REQUIRED_ANY_OF",
+    "REQUIRED_JOINTS",
     "SYNTHESISABLE_JOINTS",
-    "MappingError",
     "JointMap",
-    "list_presets",
-    "load_preset",
+    "MappingError",
     "apply_preset",
     "detect_mapping",
-    "tokenize",
+    "list_presets",
+    "load_preset",
     "strip_namespace",
+    "tokenize",
 ]
 
 REQUIRED_JOINTS: tuple[str, ...] = (
@@ -390,7 +390,7 @@ def list_presets() -> list[str]:
     return sorted(p.name[: -len(".json")] for p in _presets_dir().iterdir() if p.name.endswith(".json"))
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _read_bundled(name: str) -> str:
     return (_presets_dir() / f"{name}.json").read_text(encoding="utf-8")
 
@@ -469,7 +469,7 @@ def _shares_bone_ok(joints: Mapping[str, Any], a: str, b: str) -> bool:
     return a in SYNTHESISABLE_JOINTS and b in SYNTHESISABLE_JOINTS
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _bundled_compiled(name: str) -> _Preset:
     return _compile_preset(json.loads(_read_bundled(name)), f"preset {name!r}")
 
@@ -592,7 +592,6 @@ def _smpl_ancestor_bone(joint: str, assigned: Mapping[str, int]) -> int | None:
 @dataclass
 class _PresetResult:
     joint_map: JointMap
-    indices: dict[str, int]
     matched: int
     signature_hits: int
     quality: float
@@ -649,7 +648,7 @@ def _match_preset(preset: _Preset, names: Sequence[str], hier: _Hierarchy) -> _P
     quality = sum(_LEVEL_QUALITY[level_of[j]] for j in assigned)
     bones = {j: names[assigned[j]] for j in JOINT_NAMES if j in assigned}
     joint_map = JointMap(preset=preset.name, bones=bones, unmapped=(), score=quality / NUM_JOINTS)
-    return _PresetResult(joint_map, dict(assigned), len(assigned), sig, quality)
+    return _PresetResult(joint_map, len(assigned), sig, quality)
 
 
 def apply_preset(
@@ -934,11 +933,16 @@ def _map_by_similarity(names: Sequence[str], hier: _Hierarchy) -> tuple[dict[str
         assigned["pelvis"] = pelvis
         used.add(pelvis)
 
+    limb_bones = {b for j, b in assigned.items() if j != "pelvis"}
+
     def below_pelvis(i: int) -> bool:
         return pelvis is None or hier.parents is None or hier.is_ancestor(pelvis, i)
 
+    def off_limbs(i: int) -> bool:
+        return not any(a in limb_bones for a in hier.ancestors(i))
+
     def best_central(part: str, among: Iterable[int]) -> int | None:
-        scored = [(central_score(i, part), i) for i in among if below_pelvis(i)]
+        scored = [(central_score(i, part), i) for i in among if below_pelvis(i) and off_limbs(i)]
         scored = [(s, i) for s, i in scored if s >= _OPTIONAL_MIN]
         if not scored:
             return None

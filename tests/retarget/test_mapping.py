@@ -22,9 +22,7 @@ from retarget.mapping import (
 )
 from retarget.smpl22 import JOINT_INDEX, JOINT_NAMES
 
-BANDAI_BVH = Path(
-    "/root/.cache/mcm-ldm/raw/Bandai-Namco-Research-Motiondataset-1/data/dataset-1_bow_active_001.bvh"
-)
+BANDAI_BVH = Path("/root/.cache/mcm-ldm/raw/Bandai-Namco-Research-Motiondataset-1/data/dataset-1_bow_active_001.bvh")
 
 # ------------------------------------------------------------------------------------------------------------------
 # Helpers
@@ -314,8 +312,10 @@ def rokoko_rig() -> tuple[list[str], list[int]]:
     for side in ("Left", "Right"):
         edges += chain("Spine4", *(side + n for n in ("Shoulder", "Arm", "ForeArm", "Hand")))
         for k in range(1, 6):
-            edges += chain(f"{side}Hand", *(f"{side}Finger{k}{part}" for part in ("Metacarpal", "Proximal",
-                                                                                  "Medial", "Distal", "Tip")))
+            edges += chain(
+                f"{side}Hand",
+                *(f"{side}Finger{k}{part}" for part in ("Metacarpal", "Proximal", "Medial", "Distal", "Tip")),
+            )
         edges += chain("Hips", *(side + n for n in ("Thigh", "Shin", "Foot", "Toe", "ToeTip")))
     return build(edges)
 
@@ -405,9 +405,10 @@ def test_bandai_hard_coded() -> None:
     assert jm.score == pytest.approx(21 / 22)
 
 
-@pytest.mark.skipif(not BANDAI_BVH.is_file(), reason="Bandai Namco data not downloaded")
-def test_bandai_real_file_hierarchy() -> None:
-    names, parents = parse_bvh_hierarchy(BANDAI_BVH.read_text(errors="replace"))
+def test_bandai_real_file_hierarchy(request: pytest.FixtureRequest) -> None:
+    """The hierarchy of a real Bandai Namco BVH (the local cache, else the shared archive via conftest)."""
+    path = BANDAI_BVH if BANDAI_BVH.is_file() else request.getfixturevalue("bandai_clips")["dataset-1_bow_active_001"]
+    names, parents = parse_bvh_hierarchy(path.read_text(errors="replace"))
     assert names[0] == "joint_Root" and names[parents[names.index("Hips")]] == "joint_Root"
     jm = detect_mapping(names, parents)
     assert jm.preset == "bandai_namco"
@@ -464,7 +465,7 @@ def test_rigify_deform_bones_only(def_parented_to_org: bool) -> None:
 
 def test_rigify_metarig_names_fallback() -> None:
     names, parents = rigify_rig(False)
-    names = [n[4:] if n.startswith("DEF-") else n for n in names if not n.startswith(("ORG-", "MCH-"))]
+    names = [n.removeprefix("DEF-") for n in names if not n.startswith(("ORG-", "MCH-"))]
     # rebuild a plain hierarchy for the metarig-style names
     edges = [("spine", None), *chain("spine", *(f"spine.00{k}" for k in range(1, 7)))]
     for s in "LR":
@@ -613,11 +614,23 @@ def test_similarity_vroid() -> None:
     assert jm.preset is None
     expect(
         full_map(
-            pelvis="J_Bip_C_Hips", spine1="J_Bip_C_Spine", spine2="J_Bip_C_Chest", spine3="J_Bip_C_UpperChest",
-            neck="J_Bip_C_Neck", head="J_Bip_C_Head",
-            **limb_map("J_Bip_{s}_UpperLeg", "J_Bip_{s}_LowerLeg", "J_Bip_{s}_Foot", "J_Bip_{s}_ToeBase",
-                       "J_Bip_{s}_Shoulder", "J_Bip_{s}_UpperArm", "J_Bip_{s}_LowerArm", "J_Bip_{s}_Hand"),
-        ),  # fmt: skip
+            pelvis="J_Bip_C_Hips",
+            spine1="J_Bip_C_Spine",
+            spine2="J_Bip_C_Chest",
+            spine3="J_Bip_C_UpperChest",
+            neck="J_Bip_C_Neck",
+            head="J_Bip_C_Head",
+            **limb_map(
+                "J_Bip_{s}_UpperLeg",
+                "J_Bip_{s}_LowerLeg",
+                "J_Bip_{s}_Foot",
+                "J_Bip_{s}_ToeBase",
+                "J_Bip_{s}_Shoulder",
+                "J_Bip_{s}_UpperArm",
+                "J_Bip_{s}_LowerArm",
+                "J_Bip_{s}_Hand",
+            ),
+        ),
         jm,
     )
 
@@ -670,19 +683,44 @@ def test_similarity_chooses_deform_over_org_mch() -> None:
             edges += chain(f"{parent}chest", f"{prefix}shoulder.{s}", f"{prefix}upper_arm.{s}",
                            f"{prefix}upper_arm.{s}.001", f"{prefix}forearm.{s}", f"{prefix}forearm.{s}.001",
                            f"{prefix}hand.{s}", f"{prefix}f_index.01.{s}")  # fmt: skip
-        for ctl in ("thigh_ik", "thigh_fk", "shin_fk", "foot_ik", "MCH-thigh_ik", "MCH-shin_ik", "shoulder",
-                    "upper_arm_fk", "forearm_fk", "hand_ik", "MCH-forearm_ik", "shin_tweak", "foot_heel_ik"):
+        for ctl in (
+            "thigh_ik",
+            "thigh_fk",
+            "shin_fk",
+            "foot_ik",
+            "MCH-thigh_ik",
+            "MCH-shin_ik",
+            "shoulder",
+            "upper_arm_fk",
+            "forearm_fk",
+            "hand_ik",
+            "MCH-forearm_ik",
+            "shin_tweak",
+            "foot_heel_ik",
+        ):
             edges.append((f"{ctl}.{s}", "root"))
     names, parents = build(edges)
     jm = detect_mapping(names, parents)
     assert jm.preset is None
     expect(
         full_map(
-            pelvis="DEF-hips", spine1="DEF-spine", spine2="DEF-chest", spine3=None, neck="DEF-neck",
+            pelvis="DEF-hips",
+            spine1="DEF-spine",
+            spine2="DEF-chest",
+            spine3=None,
+            neck="DEF-neck",
             head="DEF-head",
-            **limb_map("DEF-thigh.{s}", "DEF-shin.{s}", "DEF-foot.{s}", "DEF-toe.{s}", "DEF-shoulder.{s}",
-                       "DEF-upper_arm.{s}", "DEF-forearm.{s}", "DEF-hand.{s}"),
-        ),  # fmt: skip
+            **limb_map(
+                "DEF-thigh.{s}",
+                "DEF-shin.{s}",
+                "DEF-foot.{s}",
+                "DEF-toe.{s}",
+                "DEF-shoulder.{s}",
+                "DEF-upper_arm.{s}",
+                "DEF-forearm.{s}",
+                "DEF-hand.{s}",
+            ),
+        ),
         jm,
     )
 
@@ -865,3 +903,22 @@ def test_similarity_alone_recovers_preset_rigs(rig, want) -> None:  # type: igno
     jm = detect_mapping(names, parents, presets=[])
     assert jm.preset is None
     expect(want, jm)
+
+
+def test_two_namespaced_copies_map_one_consistently() -> None:
+    a_names, a_parents = mixamo_rig("A:")
+    b_names, b_parents = mixamo_rig("B:")
+    names = a_names + b_names
+    parents = a_parents + [-1 if p < 0 else p + len(a_names) for p in b_parents]
+    jm = detect_mapping(names, parents)
+    assert jm.preset == "mixamo"
+    expect(mixamo_map("A:"), jm)
+
+
+def test_head_named_prop_under_a_hand_is_ignored() -> None:
+    """With no real head bone, a 'hammer_head' under the hand must not become the head; the neck is used."""
+    names, parents = generic_rig()
+    edges = [(n, None if p < 0 else names[p]) for n, p in zip(names, parents) if not n.startswith("head")]
+    names2, parents2 = build([*edges, ("hammer", "wristR"), ("hammer_head", "hammer")])
+    jm = detect_mapping(names2, parents2)
+    expect({**GENERIC_MAP, "head": None}, jm)
