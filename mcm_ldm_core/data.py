@@ -166,7 +166,7 @@ def convert_clip(bvh_path: Path, joint_map: JointMap) -> tuple[np.ndarray, np.nd
     return joints_m.astype(np.float32), features.astype(np.float32)
 
 
-def _convert_job(job: tuple[Path, JointMap]) -> tuple[Path, np.ndarray | None, np.ndarray | None, str]:
+def _convert_job(job: tuple[Path, JointMap]) -> _Converted:
     path, joint_map = job
     try:
         joints, features = convert_clip(path, joint_map)
@@ -175,7 +175,10 @@ def _convert_job(job: tuple[Path, JointMap]) -> tuple[Path, np.ndarray | None, n
     return path, joints, features, ""
 
 
-def _converted(jobs: list[tuple[Path, JointMap]], workers: int) -> Iterator[tuple[Path, np.ndarray | None, np.ndarray | None, str]]:
+_Converted = tuple[Path, np.ndarray | None, np.ndarray | None, str]  # path, joints, features, reason skipped
+
+
+def _converted(jobs: list[tuple[Path, JointMap]], workers: int) -> Iterator[_Converted]:
     if workers <= 1:
         yield from map(_convert_job, jobs)
         return
@@ -230,7 +233,8 @@ def build_dataset(
         part, content, style, take = labels_of[path]
         group = sorted(takes[(part, content, style)])
         split = assign_split(part, content, style, group.index(take), len(group))
-        records.append(ClipRecord(path.stem, part, content, style, take, len(joints), split, joint_start, feature_start))
+        record = ClipRecord(path.stem, part, content, style, take, len(joints), split, joint_start, feature_start)
+        records.append(record)
         joints_rows.append(joints)
         feature_rows.append(features)
         joint_start += len(joints)
@@ -255,7 +259,9 @@ def build_dataset(
     return index
 
 
-def _write_atomically(out_dir: Path, index: dict, joints: np.ndarray, features: np.ndarray, normalizer: Normalizer) -> None:
+def _write_atomically(
+    out_dir: Path, index: dict, joints: np.ndarray, features: np.ndarray, normalizer: Normalizer
+) -> None:
     """Write every file into a temporary folder beside ``out_dir``, then swap it in."""
     out_dir.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{out_dir.name}-", dir=out_dir.parent))
@@ -297,7 +303,9 @@ class Dataset:
             raise DatasetError(f"no data set at {root} (run `mcm-ldm data build` first)")
         index = json.loads(index_path.read_text())
         if index.get("version") != FORMAT_VERSION:
-            raise DatasetError(f"data set at {root} has format {index.get('version')}, expected {FORMAT_VERSION}; rebuild it")
+            raise DatasetError(
+                f"data set at {root} has format {index.get('version')}, expected {FORMAT_VERSION}; rebuild it"
+            )
         clips = [ClipRecord(**c) for c in index["clips"]]
         joints = np.load(root / "joints.npy", mmap_mode="r")
         features = np.load(root / "features.npy", mmap_mode="r")

@@ -157,12 +157,16 @@ def from_matrix(m: np.ndarray) -> np.ndarray:
     m = np.asarray(m, dtype=np.float64)
     trace = m[..., 0, 0] + m[..., 1, 1] + m[..., 2, 2]
     # Four candidate solutions; take the numerically largest for each matrix.
+    m00, m01, m02 = m[..., 0, 0], m[..., 0, 1], m[..., 0, 2]
+    m10, m11, m12 = m[..., 1, 0], m[..., 1, 1], m[..., 1, 2]
+    m20, m21, m22 = m[..., 2, 0], m[..., 2, 1], m[..., 2, 2]
+    # Four candidate solutions (w, x, y, z), each scaled by 4 times its largest component; take the best for each.
     cands = np.stack(
         [
-            np.stack([1 + trace, m[..., 2, 1] - m[..., 1, 2], m[..., 0, 2] - m[..., 2, 0], m[..., 1, 0] - m[..., 0, 1]], -1),
-            np.stack([m[..., 2, 1] - m[..., 1, 2], 1 + 2 * m[..., 0, 0] - trace, m[..., 0, 1] + m[..., 1, 0], m[..., 0, 2] + m[..., 2, 0]], -1),
-            np.stack([m[..., 0, 2] - m[..., 2, 0], m[..., 0, 1] + m[..., 1, 0], 1 + 2 * m[..., 1, 1] - trace, m[..., 1, 2] + m[..., 2, 1]], -1),
-            np.stack([m[..., 1, 0] - m[..., 0, 1], m[..., 0, 2] + m[..., 2, 0], m[..., 1, 2] + m[..., 2, 1], 1 + 2 * m[..., 2, 2] - trace], -1),
+            np.stack([1 + trace, m21 - m12, m02 - m20, m10 - m01], -1),
+            np.stack([m21 - m12, 1 + 2 * m00 - trace, m01 + m10, m02 + m20], -1),
+            np.stack([m02 - m20, m01 + m10, 1 + 2 * m11 - trace, m12 + m21], -1),
+            np.stack([m10 - m01, m02 + m20, m12 + m21, 1 + 2 * m22 - trace], -1),
         ],
         axis=-2,
     )

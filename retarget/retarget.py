@@ -22,6 +22,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from . import quaternion, smpl22
+from .kinematics import forward_kinematics
 from .mapping import JointMap
 from .resample import resample_linear, resample_quaternions
 from .synthesis import SynthesisStep, synthesis_plan, apply_synthesis
@@ -72,17 +73,7 @@ class Rig:
         self, local_rotations: np.ndarray, local_translations: np.ndarray
     ) -> tuple[np.ndarray, np.ndarray]:
         """World positions (T, J, 3) in rig units and world rotations (T, J, 4), both in the rig's world frame."""
-        num_frames = local_rotations.shape[0]
-        positions = np.zeros((num_frames, self.num_joints, 3))
-        rotations = np.zeros((num_frames, self.num_joints, 4))
-        for j, p in enumerate(self.parents):
-            if p < 0:
-                rotations[:, j] = local_rotations[:, j]
-                positions[:, j] = local_translations[:, j]
-            else:
-                rotations[:, j] = quaternion.qmul(rotations[:, p], local_rotations[:, j])
-                positions[:, j] = positions[:, p] + quaternion.qrot(rotations[:, p], local_translations[:, j])
-        return positions, rotations
+        return forward_kinematics(self.parents, local_rotations, local_translations)
 
     def rest_positions_m(self) -> np.ndarray:
         """World rest positions (J, 3) in our frame (Y up, metres)."""

@@ -1,8 +1,7 @@
 """Tests for retarget.bvh: parsing, FK, writing, round trips, every bad-file case, real Bandai Namco files.
 
-Real files are found through ``$MCM_LDM_RAW`` (a folder holding ``Bandai-Namco-Research-Motiondataset-{1,2}/``),
-else ``~/.cache/mcm-ldm/raw``, else a few members are extracted from ``<repo>/../shared/data/bandai-namco-1.tar.xz``
-into a pytest temporary folder; the real-file tests skip when none of these exists.
+Real files are a few clips extracted from the shared data (the ``bandai_clips`` fixture); those tests skip
+without it.
 """
 
 from __future__ import annotations
@@ -10,7 +9,6 @@ from __future__ import annotations
 import gzip
 import os
 import pickle
-import tarfile
 import time
 from pathlib import Path
 
@@ -19,63 +17,18 @@ import pytest
 
 from retarget import bvh
 from retarget import quaternion as Q
-from retarget.bvh import BVHClip, BVHError, BVHSkeleton, format_bvh, forward_kinematics, parse_bvh, read_bvh, write_bvh
+from retarget.bvh import BVHClip, BVHError, BVHSkeleton, format_bvh, parse_bvh, read_bvh, write_bvh
+from retarget.kinematics import forward_kinematics
 
-REPO = Path(__file__).resolve().parents[2]
 ORDERS = ["XYZ", "XZY", "YXZ", "YZX", "ZXY", "ZYX"]
 
 # ----------------------------------------------------------------------------------------------------------------
-# Real data helper (also used by test_bvh_fuzz.py)
-
-_BANDAI_PARTS = ("Bandai-Namco-Research-Motiondataset-1", "Bandai-Namco-Research-Motiondataset-2")
-
-
-def _raw_dirs() -> list[Path]:
-    env = os.environ.get("MCM_LDM_RAW")
-    roots = [Path(env)] if env else []
-    roots.append(Path.home() / ".cache" / "mcm-ldm" / "raw")
-    roots.append(Path("/root/.cache/mcm-ldm/raw"))
-    return roots
-
-
-def find_real_bvh_files(tmp_dir: Path, count: int = 6) -> tuple[list[Path], str]:
-    """Up to ``count`` real Bandai Namco BVH files and a reason string when there are none.
-
-    Looks in the extracted data set first, then extracts the first ``count`` .bvh members of
-    ``<repo>/../shared/data/bandai-namco-1.tar.xz`` into ``tmp_dir``.
-    """
-    for root in _raw_dirs():
-        files: list[Path] = []
-        for part in _BANDAI_PARTS:
-            found = sorted((root / part / "data").glob("*.bvh"))
-            step = max(1, len(found) // max(1, count // 2))
-            files += found[::step][: max(1, count // 2)]
-        if files:
-            return files[:count], ""
-    archive = REPO.parent / "shared" / "data" / "bandai-namco-1.tar.xz"
-    if not archive.exists():
-        return [], f"no Bandai Namco data: set MCM_LDM_RAW or provide {archive}"
-    out: list[Path] = []
-    tmp_dir.mkdir(parents=True, exist_ok=True)
-    with tarfile.open(archive, "r:xz") as tar:
-        for member in tar:
-            if member.isfile() and member.name.endswith(".bvh"):
-                f = tar.extractfile(member)
-                assert f is not None
-                target = tmp_dir / Path(member.name).name
-                target.write_bytes(f.read())
-                out.append(target)
-                if len(out) >= count:
-                    break
-    return out, "" if out else f"no .bvh members in {archive}"
+# Real data
 
 
 @pytest.fixture(scope="module")
-def real_files(tmp_path_factory: pytest.TempPathFactory) -> list[Path]:
-    files, reason = find_real_bvh_files(tmp_path_factory.mktemp("bandai"))
-    if not files:
-        pytest.skip(reason)
-    return files
+def real_files(bandai_clips: dict[str, Path]) -> list[Path]:
+    return list(bandai_clips.values())
 
 
 # ----------------------------------------------------------------------------------------------------------------

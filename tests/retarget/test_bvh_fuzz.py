@@ -8,7 +8,6 @@ Example counts: ``MCM_LDM_FUZZ_EXAMPLES`` (default 300 per test) for the default
 from __future__ import annotations
 
 import os
-import sys
 import tempfile
 import time
 from pathlib import Path
@@ -21,8 +20,8 @@ from hypothesis import strategies as st
 from retarget import bvh
 from retarget.bvh import BVHClip, BVHError, format_bvh, parse_bvh
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))  # the helpers live in the test module next to this one
-from test_bvh import SIMPLE, find_real_bvh_files
+from tests.data_helpers import extract_sample_clips
+from tests.retarget.test_bvh import SIMPLE
 
 FAST_EXAMPLES = int(os.environ.get("MCM_LDM_FUZZ_EXAMPLES", "300"))
 SLOW_EXAMPLES = int(os.environ.get("MCM_LDM_FUZZ_SLOW_EXAMPLES", "10000"))
@@ -75,8 +74,8 @@ def _make_bases() -> list[bytes]:
     """Seed files: the synthetic one, plus (when available) a short and a full real Bandai Namco file."""
     bases = [SIMPLE.encode()]
     with tempfile.TemporaryDirectory(prefix="mcm_ldm_fuzz_") as tmp:
-        files, _ = find_real_bvh_files(Path(tmp), count=1)
-        texts = [path.read_text() for path in files[:1]]
+        files = extract_sample_clips(Path(tmp), names=("dataset-1_walk_normal_001",))
+        texts = [path.read_text() for path in files.values()]
     for text in texts:
         head, motion = text.split("MOTION", 1)
         frames = motion.strip().split("\n")[2:]

@@ -159,16 +159,18 @@ CMU_MAP = full_map(
 def cmu_daz_rig() -> tuple[list[str], list[int]]:
     edges = [("hip", None), *chain("hip", "abdomen", "chest", "neck", "head"), ("leftEye", "head")]
     edges += [("rightEye", "head")]
-    for l in "lr":
-        edges += chain("chest", f"{l}Collar", f"{l}Shldr", f"{l}ForeArm", f"{l}Hand", f"{l}Index1", f"{l}Index2")
-        edges += [(f"{l}Thumb1", f"{l}Hand")]
-        edges += chain("hip", f"{l}Buttock", f"{l}Thigh", f"{l}Shin", f"{l}Foot")
+    for lr in "lr":
+        edges += chain("chest", f"{lr}Collar", f"{lr}Shldr", f"{lr}ForeArm", f"{lr}Hand")
+        edges += chain(f"{lr}Hand", f"{lr}Index1", f"{lr}Index2")
+        edges += [(f"{lr}Thumb1", f"{lr}Hand")]
+        edges += chain("hip", f"{lr}Buttock", f"{lr}Thigh", f"{lr}Shin", f"{lr}Foot")
     return build(edges)
 
 
 CMU_DAZ_MAP = full_map(
     pelvis="hip", spine1="abdomen", spine2="chest", spine3=None, neck="neck", head="head",
-    **limb_map("{l}Thigh", "{l}Shin", "{l}Foot", None, "{l}Collar", "{l}Shldr", "{l}ForeArm", "{l}Hand"),
+    **limb_map("{l}Thigh", "{l}Shin", "{l}Foot", None,
+               "{l}Collar", "{l}Shldr", "{l}ForeArm", "{l}Hand"),
 )  # fmt: skip
 
 
@@ -246,16 +248,16 @@ def unreal_rig(ue5: bool) -> tuple[list[str], list[int]]:
     spines = [f"spine_0{k}" for k in range(1, 6 if ue5 else 4)]
     necks = ["neck_01", "neck_02"] if ue5 else ["neck_01"]
     edges = [("root", None), ("pelvis", "root"), *chain("pelvis", *spines, *necks, "head")]
-    for l in "lr":
-        edges += chain(spines[-1], f"clavicle_{l}", f"upperarm_{l}", f"lowerarm_{l}", f"hand_{l}")
-        edges += [(f"upperarm_twist_01_{l}", f"upperarm_{l}"), (f"lowerarm_twist_01_{l}", f"lowerarm_{l}")]
+    for lr in "lr":
+        edges += chain(spines[-1], f"clavicle_{lr}", f"upperarm_{lr}", f"lowerarm_{lr}", f"hand_{lr}")
+        edges += [(f"upperarm_twist_01_{lr}", f"upperarm_{lr}"), (f"lowerarm_twist_01_{lr}", f"lowerarm_{lr}")]
         for finger in ("thumb", "index", "middle", "ring", "pinky"):
-            edges += chain(f"hand_{l}", *(f"{finger}_0{k}_{l}" for k in range(1, 4)))
-        edges += chain("pelvis", f"thigh_{l}", f"calf_{l}", f"foot_{l}", f"ball_{l}")
-        edges += [(f"thigh_twist_01_{l}", f"thigh_{l}"), (f"calf_twist_01_{l}", f"calf_{l}")]
+            edges += chain(f"hand_{lr}", *(f"{finger}_0{k}_{lr}" for k in range(1, 4)))
+        edges += chain("pelvis", f"thigh_{lr}", f"calf_{lr}", f"foot_{lr}", f"ball_{lr}")
+        edges += [(f"thigh_twist_01_{lr}", f"thigh_{lr}"), (f"calf_twist_01_{lr}", f"calf_{lr}")]
         if ue5:
-            edges += [(f"thigh_twist_02_{l}", f"thigh_{l}"), (f"calf_correctiveRoot_{l}", f"calf_{l}")]
-            edges += [(f"upperarm_correctiveRoot_{l}", f"upperarm_{l}"), (f"ball_leg_{l}", "root")]
+            edges += [(f"thigh_twist_02_{lr}", f"thigh_{lr}"), (f"calf_correctiveRoot_{lr}", f"calf_{lr}")]
+            edges += [(f"upperarm_correctiveRoot_{lr}", f"upperarm_{lr}"), (f"ball_leg_{lr}", "root")]
     edges += chain("root", "ik_foot_root", "ik_foot_l")
     edges += [("ik_foot_r", "ik_foot_root")]
     edges += chain("root", "ik_hand_root", "ik_hand_gun", "ik_hand_r")

@@ -185,7 +185,10 @@ def test_slerp_endpoints_and_midpoint() -> None:
     np.testing.assert_allclose(np.abs(np.sum(q0 * a, -1)), 1.0, atol=1e-9)
     np.testing.assert_allclose(np.abs(np.sum(q1 * b, -1)), 1.0, atol=1e-9)
     mid = Q.slerp(a, b, np.full(200, 0.5))
-    ang = lambda x, y: 2 * np.arccos(np.clip(np.abs(np.sum(x * y, -1)), 0, 1))
+
+    def ang(x, y):
+        return 2 * np.arccos(np.clip(np.abs(np.sum(x * y, -1)), 0, 1))
+
     np.testing.assert_allclose(ang(a, mid), ang(mid, b), atol=1e-7)
     np.testing.assert_allclose(ang(a, mid) * 2, ang(a, b), atol=1e-7)
 

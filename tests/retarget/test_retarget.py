@@ -75,9 +75,11 @@ def test_other_proportions_keep_directions_and_scale_the_root_path() -> None:
     joints = to_smpl22(positions, big, identity_map(big.names), fps=20)
     bones_in = positions[:, 1:] - positions[:, list(smpl22.PARENTS[1:])]
     bones_out = joints[:, 1:] - joints[:, list(smpl22.PARENTS[1:])]
-    unit = lambda v: v / np.linalg.norm(v, axis=-1, keepdims=True)  # noqa: E731
-    np.testing.assert_allclose(unit(bones_out), unit(bones_in), atol=1e-9)
-    np.testing.assert_allclose(np.linalg.norm(bones_out, axis=-1), np.broadcast_to(smpl22.BONE_LENGTHS_M[1:], bones_out.shape[:2]), atol=1e-9)
+    lengths_in = np.linalg.norm(bones_in, axis=-1, keepdims=True)
+    lengths_out = np.linalg.norm(bones_out, axis=-1, keepdims=True)
+    np.testing.assert_allclose(bones_out / lengths_out, bones_in / lengths_in, atol=1e-9)
+    smpl_lengths = np.broadcast_to(smpl22.BONE_LENGTHS_M[1:], lengths_out.shape[:2])
+    np.testing.assert_allclose(lengths_out[..., 0], smpl_lengths, atol=1e-9)
     np.testing.assert_allclose(joints[:, 0], positions[:, 0] / 1.8, atol=1e-9)
     # and back onto the big rig: the same positions
     rot_out, trans_out = from_smpl22(joints, big, identity_map(big.names), out_fps=20)
