@@ -45,7 +45,9 @@ def load_motion(path: str | Path, *, bvh_units_to_m: float | None = None) -> Loa
             clip = read_bvh(path)
             units = bvh_units_to_m or guess_units_to_m(clip)
             joints_m, _ = bvh_to_smpl22(clip, units_to_m=units)
-        except (BVHError, MappingError, RetargetError) as error:
+        except BVHError as error:  # already names the file and line
+            raise MotionFileError(str(error)) from None
+        except (MappingError, RetargetError) as error:
             raise MotionFileError(f"{path}: {error}") from None
         return LoadedMotion(path, joints_m.astype(np.float32))
     if name.endswith(".npy"):

@@ -1,0 +1,102 @@
+"""The mcm-ldm command line: exit codes, one-line errors, outputs; and the import boundaries of the CPU path."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from mcm_ldm_core.cli import EXIT_USER_ERROR, main
+from tests.data_helpers import REFERENCE_DIR
+
+REPO_ROOT = Path(__file__).resolve().parents[2]
+
+
+TWO_BONE_BVH = """HIERARCHY
+ROOT Hips
+{
+  OFFSET 0 0 0
+  CHANNELS 6 Xposition Yposition Zposition Zrotation Xrotation Yrotation
+  JOINT Spine
+  {
+    OFFSET 0 10 0
+    CHANNELS 3 Zrotation Xrotation Yrotation
+    End Site
+    {
+      OFFSET 0 10 0
+    }
+  }
+}
+MOTION
+Frames: 2
+Frame Time: 0.033333
+0 90 0 0 0 0 0 0 0
+0 90 0 0 0 0 0 0 0
+"""
+
+
+def run_cli(*args: str) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "mcm_ldm_core", *args], capture_output=True, text=True,
+                          cwd=REPO_ROOT, timeout=120)  # fmt: skip
+
+
+def test_core_imports_without_torch_or_bpy() -> None:
+    code = "import retarget, mcm_ldm_core.motion, sys; assert 'torch' not in sys.modules and 'bpy' not in sys.modules"
+    assert subprocess.run([sys.executable, "-c", code], cwd=REPO_ROOT, timeout=60).returncode == 0
+
+
+def test_demo_without_a_model_says_so_and_exits_2() -> None:
+    result = run_cli("demo")
+    assert result.returncode == EXIT_USER_ERROR
+    assert "no trained model" in result.stderr and "Traceback" not in result.stderr
+    assert len(result.stderr.strip().splitlines()) == 1
+
+
+def test_preview_of_bvh_and_feature_files(bandai_clips, tmp_path: Path) -> None:
+    features = tmp_path / "sample_263.npy"
+    np.save(features, np.load(REFERENCE_DIR / "012314_features.npy"))
+    out = tmp_path / "compare.gif"
+    code = main(["preview", str(bandai_clips["dataset-1_walk_normal_001"]), str(features), "-o", str(out),
+                 "--labels", "walk,humanml3d", "--size", "160"])  # fmt: skip
+    assert code == 0
+    from PIL import Image
+
+    with Image.open(out) as gif:
+        assert gif.size == (320, 160) and gif.n_frames > 10
+
+
+@pytest.mark.parametrize(
+    "content, reason",
+    [
+        ("HIERARCHY\nROOT Hips\n{\n", "bad.bvh:3: unexpected end of file"),  # truncated
+        ("not a motion file at all", "bad.bvh:1: not a bvh file"),
+        (None, "no such file"),
+        (TWO_BONE_BVH, "cannot map this rig to smpl-22: no bone found for left_hip"),
+    ],
+)
+def test_preview_bad_inputs_give_one_line_and_no_output(tmp_path: Path, content: str | None, reason: str) -> None:
+    path = tmp_path / "bad.bvh"
+    if content is not None:
+        path.write_text(content)
+    out = tmp_path / "out.gif"
+    result = run_cli("preview", str(path), "-o", str(out))
+    assert result.returncode == EXIT_USER_ERROR, result.stderr
+    assert "Traceback" not in result.stderr and len(result.stderr.strip().splitlines()) == 1
+    assert reason in result.stderr.lower() and str(path) in result.stderr
+    assert not out.exists()
+
+
+def test_preview_rejects_wrong_array_shapes(tmp_path: Path) -> None:
+    path = tmp_path / "weird.npy"
+    np.save(path, np.zeros((10, 7)))
+    result = run_cli("preview", str(path), "-o", str(tmp_path / "x.gif"))
+    assert result.returncode == EXIT_USER_ERROR and "(T, 22, 3)" in result.stderr
+
+
+def test_data_build_missing_source(tmp_path: Path) -> None:
+    result = run_cli("data", "build", "--source", str(tmp_path / "nothing"), "--out", str(tmp_path / "ds"))
+    assert result.returncode == EXIT_USER_ERROR and "not found" in result.stderr
+    assert "Traceback" not in result.stderr
