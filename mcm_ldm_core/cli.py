@@ -86,36 +86,20 @@ def _run_preview(args: argparse.Namespace) -> int:
 
 
 # ---------------------------------------------------------------------------------------------------------------
-# demo
-# ---------------------------------------------------------------------------------------------------------------
-
-
-def _add_demo(subparsers: argparse._SubParsersAction) -> None:
-    demo = subparsers.add_parser("demo", help="stylize a built-in walk with every style preset (needs the model)")
-    demo.add_argument("--out", type=Path, default=Path("mcm-ldm-demo"), help="output folder")
-    demo.add_argument("--content", type=Path, default=None, help="your own content clip instead of the built-in one")
-    demo.set_defaults(handler=_run_demo)
-
-
-def _run_demo(args: argparse.Namespace) -> int:
-    from .model_files import find_default_model
-
-    find_default_model()  # raises CommandError-worthy ModelNotFoundError until a model ships
-    raise CommandError("the demo needs the transfer pipeline, which this version does not include yet")
-
-
-# ---------------------------------------------------------------------------------------------------------------
 # entry point
 # ---------------------------------------------------------------------------------------------------------------
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from .transfer_command import add_demo_parser, add_transfer_parser  # they import CommandError from here
+
     parser = argparse.ArgumentParser(
         prog="mcm-ldm",
         description="Motion style transfer with a multi-condition motion latent diffusion model (MCM-LDM).",
     )
     subparsers = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
-    _add_demo(subparsers)
+    add_demo_parser(subparsers)
+    add_transfer_parser(subparsers)
     _add_data(subparsers)
     _add_preview(subparsers)
     return parser

@@ -1,0 +1,445 @@
+"""The style-transfer pipeline: content + style motion -> stylized features, joints and foot contacts.
+
+Inputs are SMPL-22 joints ``(T, 22, 3)`` in metres at 20 fps or HumanML3D features ``(T-1, 263)`` (told apart by
+shape). Joints are turned into canonical features (:func:`~mcm_ldm_core.motion.features_from_joints`: first frame at
+the origin facing +Z, floor at 0); the output joints are put back into the content's own world placement.
+
+Any content length: the features are cut into windows of ``config.window`` rows overlapping by
+``WINDOW_OVERLAP`` (a clip shorter than one window is padded by repeating its last row, then cropped). All windows
+are denoised together (one ``predict_noise`` call per step for every window and both halves of classifier-free
+guidance), decoded, and blended in feature space with linear cross-fades whose weights sum to one, so the blend is
+continuous. The global root path is then recovered by integrating the blended root velocities over the whole clip
+(``joints_from_features`` on the full sequence), so there are no seams in the trajectory either.
+
+Trajectory ``"keep"`` copies the content's root yaw velocity, root x/z velocity (dims 0..2, exactly the
+trajectory condition) and the root's local x/z velocity (dims 193, 195) into the output features before the joints
+are recovered: the output's root path and heading are the content's exactly (up to float32), while the root height
+and the whole body around the root stay the model's. ``"model"`` keeps the model's own root dims.
+
+Conditions are cached in a `StyleTransferSession`: the VAE encoding and trajectory embedding of the content and the
+style embedding are computed once; ``run(guidance, seed, steps)`` only samples, denoises and decodes.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Literal, Union
+
+import numpy as np
+
+from retarget import quaternion as quat
+from retarget import smpl22
+
+from .diffusion import ddim_sample, scaled_linear_alphas_cumprod
+from .footlock import lock_feet
+from .model_files import ModelFolder
+from .motion import (
+    FEATURE_DIM,
+    FOOT_CONTACTS,
+    FPS,
+    LOCAL_VELOCITIES,
+    ROOT_LINEAR_VELOCITY,
+    ROOT_YAW_VELOCITY,
+    features_from_joints,
+    joints_from_features,
+)
+from .runtime.backend import Backend, load_backend
+
+MIN_CONTENT_FRAMES = 10  # 0.5 s at 20 fps: the shortest content clip accepted (joints; features: one row fewer)
+WINDOW_OVERLAP = 0.25  # share of a window overlapping its neighbour when a clip is cut into windows
+CONTACT_PROBABILITY = 0.5  # a decoded contact dim above this counts as a contact
+
+TRAJECTORY_DIMS = slice(ROOT_YAW_VELOCITY.start, ROOT_LINEAR_VELOCITY.stop)  # dims 0..2
+# Dims copied from the content with trajectory "keep": root yaw velocity, root x/z velocity, root local x/z velocity.
+KEEP_TRAJECTORY_DIMS = np.r_[TRAJECTORY_DIMS, LOCAL_VELOCITIES.start, LOCAL_VELOCITIES.start + 2]
+
+Trajectory = Literal["keep", "model"]
+MotionInput = np.ndarray  # joints (T, 22, 3) or features (T-1, 263)
+StyleInput = Union[str, np.ndarray]  # a preset name, joints, features, or a style embedding (E,)
+Progress = Callable[[int, int], None]
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# Placement: the transform canonicalisation applies
+
+
+@dataclass(frozen=True)
+class Placement:
+    """The transform ``motion.canonicalize`` applies to a clip (beyond re-proportioning the bones).
+
+    ``root_scale``: the root path's scale (SMPL leg length / the clip's); ``floor_y``: the height removed (after
+    scaling); ``origin_xz (2,)``: frame 0's root x, z removed (after scaling); ``yaw (4,)``: the quaternion turning
+    the clip's first facing onto +Z. ``to_world`` undoes all four, keeping SMPL proportions.
+    """
+
+    root_scale: float
+    floor_y: float
+    origin_xz: np.ndarray
+    yaw: np.ndarray
+
+    @classmethod
+    def of(cls, joints_m: np.ndarray) -> Placement:
+        """The placement of ``joints_m (T, 22, 3)``, computed as ``motion.canonicalize`` does."""
+        joints = np.asarray(joints_m, dtype=np.float64)
+        leg_joints = (smpl22.JOINT_INDEX["right_knee"], smpl22.JOINT_INDEX["right_ankle"])
+        source_leg = sum(np.linalg.norm(joints[0, j] - joints[0, smpl22.PARENTS[j]]) for j in leg_joints)
+        root_scale = sum(smpl22.BONE_LENGTHS_M[j] for j in leg_joints) / source_leg
+        scaled = smpl22.reproportion(joints) + joints[:, :1] * (root_scale - 1.0)
+        floor_y = float(scaled[..., 1].min())
+        origin_xz = scaled[0, 0, [0, 2]].copy()
+        r_hip, l_hip, r_shoulder, l_shoulder = smpl22.FACE_JOINTS
+        first = scaled[0]
+        across = (first[r_hip] - first[l_hip]) + (first[r_shoulder] - first[l_shoulder])
+        forward = np.cross([0.0, 1.0, 0.0], across)
+        forward /= max(float(np.linalg.norm(forward)), 1e-9)
+        yaw = quat.qbetween(forward, np.array([0.0, 0.0, 1.0]))
+        return cls(float(root_scale), floor_y, origin_xz, yaw)
+
+    def to_world(self, canonical_m: np.ndarray) -> np.ndarray:
+        """Canonical joints ``(T, 22, 3)`` -> the clip's world frame (float32)."""
+        world = quat.qrot(quat.qinv(self.yaw), np.asarray(canonical_m, dtype=np.float64))
+        world[..., 0] += self.origin_xz[0]
+        world[..., 2] += self.origin_xz[1]
+        world[..., 1] += self.floor_y
+        world -= world[:, :1] * ((self.root_scale - 1.0) / self.root_scale)
+        return world.astype(np.float32)
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# Windows
+
+
+def window_starts(num_rows: int, window: int, overlap: float = WINDOW_OVERLAP) -> list[int]:
+    """Starts of evenly spaced windows covering ``num_rows`` rows, neighbours overlapping by at least ``overlap``
+    of a window (first flush with row 0, last flush with the end); ``[0]`` when one window covers the clip."""
+    if num_rows <= window:
+        return [0]
+    hop = max(1, int(round(window * (1.0 - overlap))))
+    count = int(np.ceil((num_rows - window) / hop)) + 1
+    return [int(s) for s in np.round(np.linspace(0, num_rows - window, count))]
+
+
+def crop_windows(rows: np.ndarray, starts: Sequence[int], window: int) -> np.ndarray:
+    """Rows ``(R, F)`` -> windows ``(K, window, F)``; past the end the last row repeats."""
+    padded_length = max(len(rows), starts[-1] + window)
+    padded = np.concatenate([rows, np.repeat(rows[-1:], padded_length - len(rows), axis=0)])
+    return np.stack([padded[s : s + window] for s in starts])
+
+
+def blend_weights(starts: Sequence[int], window: int) -> np.ndarray:
+    """Cross-fade weights ``(K, window)``: 1 inside a window, linear ramps over the rows it shares with its
+    neighbours. Where two windows overlap, their weights sum to one."""
+    weights = np.ones((len(starts), window))
+    rows = np.arange(window)
+    for k, start in enumerate(starts):
+        if k > 0:
+            shared = starts[k - 1] + window - start
+            weights[k] = np.minimum(weights[k], (rows + 1) / (shared + 1))
+        if k + 1 < len(starts):
+            shared = start + window - starts[k + 1]
+            weights[k] = np.minimum(weights[k], (window - rows) / (shared + 1))
+    return weights
+
+
+def blend_windows(windows: np.ndarray, starts: Sequence[int], num_rows: int) -> np.ndarray:
+    """Windows ``(K, W, F)`` -> rows ``(num_rows, F)``: the normalised weighted sum of :func:`blend_weights`."""
+    window = windows.shape[1]
+    length = max(num_rows, starts[-1] + window)
+    total = np.zeros((length, windows.shape[2]))
+    weight_sum = np.zeros((length, 1))
+    for weights, rows, start in zip(blend_weights(starts, window), windows, starts):
+        total[start : start + window] += weights[:, None] * rows
+        weight_sum[start : start + window] += weights[:, None]
+    return (total / weight_sum)[:num_rows]
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# Inputs
+
+
+def _as_features(motion: np.ndarray, what: str) -> tuple[np.ndarray, np.ndarray | None]:
+    """Joints ``(T, 22, 3)`` or features ``(N, 263)`` -> (canonical features (N, 263) float32, joints or None)."""
+    array = np.asarray(motion, dtype=np.float32)
+    if not np.all(np.isfinite(array)):
+        raise ValueError(f"{what} contains NaN or infinite values")
+    if array.ndim == 3 and array.shape[1:] == (smpl22.NUM_JOINTS, 3):
+        if len(array) < 2:
+            raise ValueError(f"{what} needs at least 2 frames, got {len(array)}")
+        return features_from_joints(array, FPS), array
+    if array.ndim == 2 and array.shape[1] == FEATURE_DIM:
+        if len(array) < 1:
+            raise ValueError(f"{what} has no frames")
+        return array, None
+    raise ValueError(
+        f"{what} must be SMPL-22 joints (T, {smpl22.NUM_JOINTS}, 3) or features (T, {FEATURE_DIM}), got {array.shape}"
+    )
+
+
+def _unit(vector: np.ndarray, what: str) -> np.ndarray:
+    norm = float(np.linalg.norm(vector))
+    if not np.isfinite(norm) or norm < 1e-8:
+        raise ValueError(f"{what} is zero or not finite; cannot normalise it")
+    return (vector / norm).astype(np.float32)
+
+
+def preset_embedding(model: ModelFolder, name: str) -> np.ndarray:
+    """The style embedding ``(E,)`` of a preset; `ValueError` listing the known presets when unknown."""
+    try:
+        return model.style_presets[name]
+    except KeyError:
+        known = ", ".join(sorted(model.style_presets)) or "none (this model has no presets)"
+        raise ValueError(f"unknown style preset {name!r}; known presets: {known}") from None
+
+
+def mix_weights(count: int, weights: Sequence[float] | None) -> np.ndarray:
+    """Mixing weights ``(count,)`` summing to 1 (equal by default); `ValueError` for a bad count or values."""
+    if weights is None:
+        return np.full(count, 1.0 / count)
+    values = np.asarray(list(weights), dtype=np.float64)
+    if values.shape != (count,):
+        raise ValueError(f"{len(values)} style weights given for {count} styles")
+    if not np.all(np.isfinite(values)) or np.any(values < 0) or values.sum() <= 0:
+        raise ValueError(f"style weights must be non-negative with a positive sum, got {list(values)}")
+    return values / values.sum()
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# Results
+
+
+@dataclass
+class TransferResult:
+    """A stylized motion.
+
+    features: ``(T-1, 263)`` canonical HumanML3D features (not normalised).
+    joints: ``(T, 22, 3)`` metres at 20 fps, foot-locked when asked, in the content's world placement when the
+        content was given as joints (canonical when it was given as features).
+    contacts: ``(T, 4)`` bool predicted foot contacts (left ankle, left foot, right ankle, right foot): the decoded
+        contact dims above 0.5, the last row repeated for the final frame.
+    seconds: wall time per stage (``prepare`` for the encoders, 0 when cached; ``denoise``, ``decode``, ``total``).
+    """
+
+    features: np.ndarray
+    joints: np.ndarray
+    contacts: np.ndarray
+    seconds: dict[str, float] = field(default_factory=dict)
+
+
+@dataclass
+class _ContentCondition:
+    """What the encoders gave for one content clip (all windows at once)."""
+
+    features: np.ndarray  # (R, 263) canonical, R feature rows
+    placement: Placement | None
+    starts: list[int]
+    mu: np.ndarray  # (K, N, L)
+    logvar: np.ndarray  # (K, N, L)
+    trajectory_emb: np.ndarray  # (K, D)
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# The session
+
+
+def _resolve_model(model: ModelFolder | str | Path | None) -> ModelFolder:
+    return model if isinstance(model, ModelFolder) else ModelFolder.load(model)
+
+
+class StyleTransferSession:
+    """Cached conditions for repeated transfers of one content with one style (e.g. a live guidance slider).
+
+    ``set_content`` runs the VAE encoder and the trajectory encoder over the content's windows; ``set_style`` runs
+    the style encoder (not needed for presets and embeddings); ``run`` draws the noise, denoises and decodes only.
+    """
+
+    def __init__(self, model: ModelFolder | str | Path | None = None, backend: Backend | None = None, *,
+                 device: str = "auto"):  # fmt: skip
+        self.model = _resolve_model(model)
+        self.backend = backend if backend is not None else load_backend(self.model, device)
+        self._content: _ContentCondition | None = None
+        self._style: np.ndarray | None = None
+        self._encode_seconds = 0.0
+
+    @property
+    def window(self) -> int:
+        return self.model.config.window
+
+    # -- conditions ---------------------------------------------------------------------------------------------
+
+    def set_content(self, content: MotionInput) -> None:
+        """Encode the content: joints ``(T, 22, 3)`` (T >= `MIN_CONTENT_FRAMES`) or features ``(T-1, 263)``."""
+        begin = time.perf_counter()
+        features, joints = _as_features(content, "content")
+        if len(features) < MIN_CONTENT_FRAMES - 1:
+            raise ValueError(
+                f"the content clip is too short: {len(features) + 1} frames; the minimum is {MIN_CONTENT_FRAMES} "
+                f"frames ({MIN_CONTENT_FRAMES / FPS:g} s at {FPS} fps)"
+            )
+        normalized = self.model.normalizer.normalize(features)
+        starts = window_starts(len(normalized), self.window)
+        windows = crop_windows(normalized, starts, self.window)  # (K, W, 263)
+        content_input = windows.copy()
+        content_input[..., TRAJECTORY_DIMS] = 0.0
+        mu, logvar = self.backend.encode_motion(content_input)
+        trajectory_emb = self.backend.encode_trajectory(np.ascontiguousarray(windows[..., TRAJECTORY_DIMS]))
+        placement = Placement.of(joints) if joints is not None else None
+        self._content = _ContentCondition(
+            features=features,
+            placement=placement,
+            starts=starts,
+            mu=np.asarray(mu, np.float32),
+            logvar=np.asarray(logvar, np.float32),
+            trajectory_emb=np.asarray(trajectory_emb, np.float32),
+        )
+        self._encode_seconds += time.perf_counter() - begin
+
+    def style_embedding(self, style: StyleInput | Sequence[StyleInput], weights: Sequence[float] | None = None
+                        ) -> np.ndarray:  # fmt: skip
+        """The unit style embedding ``(E,)`` of a style input or a weighted mix of several (mixed, renormalised).
+
+        A style is a preset name, an embedding ``(E,)``, SMPL-22 joints or features of any length (the mean of its
+        windows' embeddings, renormalised).
+        """
+        items = list(style) if isinstance(style, (list, tuple)) else [style]
+        if not items:
+            raise ValueError("no style given")
+        mix = mix_weights(len(items), weights)
+        embeddings = np.stack([self._single_style(item, k) for k, item in enumerate(items)])
+        return _unit((mix[:, None] * embeddings).sum(axis=0), "the mixed style embedding")
+
+    def _single_style(self, style: StyleInput, index: int) -> np.ndarray:
+        embed_dim = self.model.config.style.embed_dim
+        if isinstance(style, str):
+            return preset_embedding(self.model, style)
+        array = np.asarray(style, dtype=np.float32)
+        if array.ndim == 1:
+            if array.shape != (embed_dim,):
+                raise ValueError(f"style embedding {index} must have {embed_dim} dims, got {array.shape[0]}")
+            return _unit(array, f"style embedding {index}")
+        features, _ = _as_features(array, f"style {index}")
+        normalized = self.model.normalizer.normalize(features)
+        windows = crop_windows(normalized, window_starts(len(normalized), self.window), self.window)
+        embeddings = np.asarray(self.backend.embed_style(windows), dtype=np.float64)  # (K, E)
+        return _unit(embeddings.mean(axis=0), f"style {index}'s embedding")
+
+    def set_style(self, style: StyleInput | Sequence[StyleInput], weights: Sequence[float] | None = None) -> None:
+        """Set the style (see :meth:`style_embedding`)."""
+        begin = time.perf_counter()
+        self._style = self.style_embedding(style, weights)
+        self._encode_seconds += time.perf_counter() - begin
+
+    def prepare(self, content: MotionInput, style: StyleInput | Sequence[StyleInput],
+                style_weights: Sequence[float] | None = None) -> None:  # fmt: skip
+        """``set_content`` and ``set_style`` in one call."""
+        self.set_content(content)
+        self.set_style(style, style_weights)
+
+    # -- sampling -----------------------------------------------------------------------------------------------
+
+    def run(
+        self,
+        guidance: float | None = None,
+        seed: int = 0,
+        steps: int | None = None,
+        *,
+        trajectory: Trajectory = "keep",
+        foot_lock: bool = True,
+        progress: Progress | None = None,
+    ) -> TransferResult:
+        """Stylize the prepared content. ``guidance``/``steps`` default to the model's configuration (2.5 / 50 for
+        the shipped model); guidance 1.0 uses the conditional prediction alone (no unconditional batch)."""
+        if self._content is None or self._style is None:
+            raise RuntimeError("call prepare() (or set_content() and set_style()) before run()")
+        if trajectory not in ("keep", "model"):
+            raise ValueError(f"trajectory must be 'keep' or 'model', got {trajectory!r}")
+        cfg = self.model.config
+        guidance = cfg.diffusion.guidance if guidance is None else float(guidance)
+        steps = cfg.diffusion.sample_steps if steps is None else int(steps)
+        content = self._content
+        seconds = {"prepare": self._encode_seconds}
+        self._encode_seconds = 0.0
+        begin = time.perf_counter()
+
+        # Noise: one stream, drawn window by window (a window's noise does not depend on how many follow it).
+        rng = np.random.default_rng(seed)
+        num_windows, tokens, latent_dim = content.mu.shape
+        draws = np.stack([rng.standard_normal((2, tokens, latent_dim)) for _ in range(num_windows)])
+        z_content = (content.mu + np.exp(0.5 * content.logvar) * draws[:, 0]).astype(np.float32)
+        style = np.broadcast_to(self._style, (num_windows, len(self._style))).astype(np.float32)
+        eps_fn = self._eps_fn(z_content, style, content.trajectory_emb, guidance)
+        alphas_cumprod = scaled_linear_alphas_cumprod(cfg.diffusion.train_steps, cfg.diffusion.beta_start,
+                                                      cfg.diffusion.beta_end)  # fmt: skip
+        z0 = ddim_sample(eps_fn, draws[:, 1], alphas_cumprod, steps, callback=progress)
+        seconds["denoise"] = time.perf_counter() - begin
+
+        begin = time.perf_counter()
+        decoded = self.model.normalizer.denormalize(self.backend.decode_latent(z0.astype(np.float32)))
+        features = blend_windows(decoded, content.starts, len(content.features)).astype(np.float32)
+        if trajectory == "keep":
+            features[:, KEEP_TRAJECTORY_DIMS] = content.features[:, KEEP_TRAJECTORY_DIMS]
+        joints = joints_from_features(features, with_final_frame=True)
+        contacts = features[:, FOOT_CONTACTS] > CONTACT_PROBABILITY
+        contacts = np.concatenate([contacts, contacts[-1:]])
+        if foot_lock:
+            joints = lock_feet(joints, contacts)
+        if content.placement is not None:
+            joints = content.placement.to_world(joints)
+        seconds["decode"] = time.perf_counter() - begin
+        seconds["total"] = seconds["prepare"] + seconds["denoise"] + seconds["decode"]
+        return TransferResult(features=features, joints=joints.astype(np.float32), contacts=contacts, seconds=seconds)
+
+    def _eps_fn(self, z_content: np.ndarray, style: np.ndarray, trajectory_emb: np.ndarray, guidance: float):
+        """eps(z_t, t) for all windows: conditional only at guidance 1, else both CFG halves in one batch."""
+        batch = len(z_content)
+        if guidance == 1.0:
+
+            def eps_fn(z_t: np.ndarray, t: int) -> np.ndarray:
+                timesteps = np.full(batch, t, dtype=np.int64)
+                return self.backend.predict_noise(z_t.astype(np.float32), timesteps, z_content, style, trajectory_emb)
+
+            return eps_fn
+
+        doubled_content = np.concatenate([z_content, z_content])
+        doubled_style = np.concatenate([style, np.zeros_like(style)])  # the null style: zeros
+        doubled_trajectory = np.concatenate([trajectory_emb, trajectory_emb])
+
+        def guided_eps_fn(z_t: np.ndarray, t: int) -> np.ndarray:
+            z = z_t.astype(np.float32)
+            timesteps = np.full(2 * batch, t, dtype=np.int64)
+            eps = self.backend.predict_noise(np.concatenate([z, z]), timesteps, doubled_content, doubled_style,
+                                             doubled_trajectory)  # fmt: skip
+            cond, uncond = eps[:batch], eps[batch:]
+            return guidance * cond + (1.0 - guidance) * uncond
+
+        return guided_eps_fn
+
+
+Transfer = StyleTransferSession
+
+
+def transfer(
+    content: MotionInput,
+    style: StyleInput | Sequence[StyleInput],
+    *,
+    guidance: float | None = None,
+    steps: int | None = None,
+    seed: int = 0,
+    trajectory: Trajectory = "keep",
+    foot_lock: bool = True,
+    model: ModelFolder | str | Path | None = None,
+    backend: Backend | None = None,
+    style_weights: Sequence[float] | None = None,
+    progress: Progress | None = None,
+    device: str = "auto",
+) -> TransferResult:
+    """Stylize ``content`` with ``style`` in one call (see `StyleTransferSession` to re-run cheaply).
+
+    ``model``: a `ModelFolder`, a model folder path or None (the shipped model); ``backend``: a `Backend` (default:
+    :func:`~mcm_ldm_core.runtime.load_backend` on ``device``). Same inputs and seed -> the same result.
+    """
+    session = StyleTransferSession(model, backend, device=device)
+    session.prepare(content, style, style_weights)
+    return session.run(guidance, seed, steps, trajectory=trajectory, foot_lock=foot_lock, progress=progress)

@@ -1,0 +1,146 @@
+"""Foot lock and the foot-skate metric: on the built-in walk, on real clips, and on both with added sliding."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from mcm_ldm_core.data import default_dataset_dir
+from mcm_ldm_core.demo_clip import demo_walk
+from mcm_ldm_core.footlock import (
+    contact_runs,
+    detect_contacts,
+    foot_skate_ratio,
+    lock_feet,
+    pin_offsets,
+    two_bone_ik,
+)
+from mcm_ldm_core.motion import foot_contacts
+from retarget import smpl22
+
+DATASET_DIR = default_dataset_dir()
+LEG_BONES = (4, 5, 7, 8, 10, 11)  # knees, ankles, toes: the bones foot lock may move
+UPPER_AND_HIPS = [j for j in range(smpl22.NUM_JOINTS) if j not in LEG_BONES]
+
+
+def bone_lengths(joints: np.ndarray) -> np.ndarray:
+    return np.linalg.norm(joints[:, 1:] - joints[:, list(smpl22.PARENTS[1:])], axis=-1)
+
+
+def max_jump(joints: np.ndarray) -> float:
+    return float(np.linalg.norm(np.diff(joints, axis=0), axis=-1).max())
+
+
+def add_sliding(joints: np.ndarray, amplitude_m: float = 0.08, period_s: float = 0.6) -> np.ndarray:
+    """The whole body swaying sideways under planted feet (peak 0.84 m/s): feet slide while in contact."""
+    t = np.arange(len(joints)) / 20.0
+    out = joints.astype(np.float64).copy()
+    out[..., 0] += (amplitude_m * np.sin(2 * np.pi * t / period_s))[:, None]
+    return out
+
+
+def model_contacts(joints: np.ndarray) -> np.ndarray:
+    """(T, 4) contacts as the model predicts them (HumanML3D's, last row repeated)."""
+    c = foot_contacts(joints) > 0.5
+    return np.concatenate([c, c[-1:]])
+
+
+def real_clips(count: int = 12) -> list[np.ndarray]:
+    """Walk, run and dash clips of the built data set (skips when it is absent)."""
+    if not (DATASET_DIR / "index.json").exists():
+        pytest.skip(f"built data set not found at {DATASET_DIR}")
+    clips = json.loads((DATASET_DIR / "index.json").read_text())["clips"]
+    joints = np.load(DATASET_DIR / "joints.npy", mmap_mode="r")
+    chosen = [c for c in clips if c["content"] in ("walk", "run", "dash")][::12][:count]
+    return [np.array(joints[c["joint_start"] : c["joint_start"] + c["frames"]], dtype=np.float64) for c in chosen]
+
+
+def test_foot_skate_ratio_definition() -> None:
+    still = np.tile(smpl22.rest_pose_m()[None], (20, 1, 1))
+    still[..., 1] -= still[..., 1].min()  # toes on the floor
+    assert foot_skate_ratio(still) == 0.0
+    sliding = still.copy()
+    sliding[..., 2] += (np.arange(20) * 0.05)[:, None]  # 1 m/s along the floor
+    assert foot_skate_ratio(sliding) == 1.0
+    slow = still.copy()
+    slow[..., 2] += (np.arange(20) * 0.02)[:, None]  # 0.4 m/s: below the threshold
+    assert foot_skate_ratio(slow) == 0.0
+    lifted = sliding.copy()
+    lifted[..., 1] += 0.2  # never in contact
+    assert foot_skate_ratio(lifted) == 0.0
+
+
+def test_contact_runs_and_pins() -> None:
+    contact = np.array([0, 1, 1, 1, 0, 0, 0, 0, 0, 0, 1, 1], dtype=bool)
+    assert contact_runs(contact) == [(1, 4), (10, 12)]
+    points = np.zeros((12, 3))
+    points[:, 0] = np.arange(12)  # sliding fast along x, on the floor only during the runs
+    points[:, 1] = [0.2, 0, 0, 0, 0.2, 0.2, 0.2, 0.2, 0.2, 0.2, 0, 0]
+    offsets, weights = pin_offsets(points, contact, hold=(0.01, 0.03), blend_frames=2)
+    np.testing.assert_allclose((points + offsets)[1:4, 0], 2.0)  # pinned at the run's mean
+    np.testing.assert_allclose((points + offsets)[10:, 0], 10.5)
+    np.testing.assert_allclose(weights[:8], [2 / 3, 1, 1, 1, 2 / 3, 1 / 3, 0, 0])
+    np.testing.assert_allclose(offsets[[0, 4, 5], 0], [2 / 3 * 1.0, 2 / 3 * -1.0, 1 / 3 * -1.0])  # edge offsets fade
+    points[:, 1] = 0.0  # on the floor and slow: the run grows over its neighbours
+    points[:, 0] = np.arange(12) * 0.02
+    offsets, weights = pin_offsets(points, np.eye(12, dtype=bool)[5], (0.01, 0.03), 2)
+    assert weights.min() == 1.0
+    np.testing.assert_allclose((points + offsets)[:, 0], 0.1)
+    points[:, 1] = np.linspace(0.0, 0.05, 12)  # rising: let go between 1 and 3 cm above the lowest
+    _, weights = pin_offsets(points, np.ones(12, dtype=bool), (0.01, 0.03), 2)
+    np.testing.assert_allclose(weights, np.clip((0.03 - points[:, 1]) / 0.02, 0, 1))
+
+
+def test_two_bone_ik_reaches_keeps_lengths_and_plane() -> None:
+    rng = np.random.default_rng(0)
+    hip = rng.normal(size=(50, 3))
+    knee = hip + [0.0, -0.4, 0.05]
+    ankle = knee + [0.0, -0.43, -0.02]
+    target = hip + rng.uniform(-0.1, 0.1, size=(50, 3)) + [0.0, -0.55, 0.0]  # within reach (0.83 m)
+    new_knee, new_ankle = two_bone_ik(hip, knee, ankle, target, np.tile([0.0, 0.0, 1.0], (50, 1)))
+    np.testing.assert_allclose(new_ankle, target, atol=1e-9)
+    np.testing.assert_allclose(np.linalg.norm(new_knee - hip, axis=-1), np.linalg.norm(knee - hip, axis=-1))
+    np.testing.assert_allclose(np.linalg.norm(new_ankle - new_knee, axis=-1), np.linalg.norm(ankle - knee, axis=-1))
+    normal = np.cross(knee - hip, target - hip)
+    np.testing.assert_allclose(np.sum(normal * (new_knee - hip), axis=-1), 0.0, atol=1e-9)
+    far = hip + [0.0, -2.0, 0.0]  # out of reach: straight leg towards it
+    _, reached = two_bone_ik(hip, knee, ankle, far, np.tile([0.0, 0.0, 1.0], (50, 1)))
+    leg = np.linalg.norm(knee - hip, axis=-1) + np.linalg.norm(ankle - knee, axis=-1)
+    np.testing.assert_allclose(np.linalg.norm(reached - hip, axis=-1), leg, atol=1e-5)
+
+
+def check_lock(clean: np.ndarray) -> tuple[float, float, float]:
+    """Skate ratios (clean, slid, slid + foot lock), checking that foot lock keeps bones, upper body and jumps."""
+    slid = add_sliding(clean)
+    locked = lock_feet(slid, model_contacts(clean))
+    np.testing.assert_allclose(bone_lengths(locked), bone_lengths(slid), atol=1e-5)
+    np.testing.assert_allclose(locked[:, UPPER_AND_HIPS], slid[:, UPPER_AND_HIPS], atol=1e-6)
+    assert max_jump(locked) <= 1.15 * max_jump(slid)
+    return foot_skate_ratio(clean), foot_skate_ratio(slid), foot_skate_ratio(locked)
+
+
+def test_foot_lock_removes_added_sliding_on_the_demo_walk() -> None:
+    clean, slid, locked = check_lock(demo_walk(8.0).astype(np.float64))
+    assert clean < 0.05
+    assert slid > 0.5
+    assert locked < 0.1
+
+
+def test_foot_lock_removes_added_sliding_on_real_clips() -> None:
+    """Measured on 12 walk/run/dash clips: skate ratio 0.07 clean, 0.71 with the added sway, 0.08 foot-locked."""
+    ratios = np.array([check_lock(clip) for clip in real_clips()])  # (clips, 3): clean, slid, locked
+    clean, slid, locked = ratios.mean(axis=0)
+    assert slid > 0.5
+    assert locked <= clean + 0.03, ratios
+    assert np.all(ratios[:, 2] < 0.5 * ratios[:, 1])
+
+
+def test_foot_lock_without_contacts_detects_them_and_leaves_a_clean_walk_alone() -> None:
+    walk = demo_walk().astype(np.float64)
+    contacts = detect_contacts(walk)
+    assert contacts[:, [1, 3]].mean() > 0.4  # toes are down most of the time
+    locked = lock_feet(walk)
+    assert np.abs(locked - walk).max() < 0.05
+    assert foot_skate_ratio(locked) < 0.02

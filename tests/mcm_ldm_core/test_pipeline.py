@@ -1,0 +1,403 @@
+"""The transfer pipeline, with a deterministic numpy fake backend and with an untrained tiny torch model folder."""
+
+from __future__ import annotations
+
+from collections import Counter
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from mcm_ldm_core.config import load_config
+from mcm_ldm_core.demo_clip import demo_walk
+from mcm_ldm_core.diffusion import scaled_linear_alphas_cumprod
+from mcm_ldm_core.model_files import (
+    CONFIG_FILE,
+    LDM_WEIGHTS_FILE,
+    STATS_FILE,
+    STYLE_PRESETS_FILE,
+    STYLE_WEIGHTS_FILE,
+    VAE_WEIGHTS_FILE,
+    ModelFolder,
+    ModelNotFoundError,
+    save_style_presets,
+)
+from mcm_ldm_core.motion import RIC_POSITIONS, Normalizer, canonicalize, features_from_joints
+from mcm_ldm_core.pipeline import (
+    MIN_CONTENT_FRAMES,
+    Placement,
+    StyleTransferSession,
+    blend_weights,
+    blend_windows,
+    transfer,
+    window_starts,
+)
+from retarget import quaternion as quat
+
+FAKE_WINDOW = 32
+FAKE_EMBED = 8
+STYLE_SHIFT = 0.3  # how far a unit style moves the fake's output (normalised units)
+WINDOW_SHIFT = 0.2  # a per-window offset of the fake's output: seams unless windows are blended
+
+
+def walk_normalizer() -> Normalizer:
+    return Normalizer.fit(features_from_joints(demo_walk(8.0)))
+
+
+def fake_model() -> ModelFolder:
+    """A model folder in memory for the fake backend: latent = the window itself (N = W tokens, L = 263)."""
+    cfg = load_config("tiny")
+    cfg = replace(cfg, window=FAKE_WINDOW, vae=replace(cfg.vae, latent_tokens=0, downsample=1, latent_dim=263),
+                  style=replace(cfg.style, embed_dim=FAKE_EMBED))  # fmt: skip
+    rng = np.random.default_rng(7)
+    presets = {name: v / np.linalg.norm(v) for name, v in (("elderly", rng.normal(size=FAKE_EMBED)),
+                                                          ("proud", rng.normal(size=FAKE_EMBED)))}  # fmt: skip
+    return ModelFolder(path=None, config=cfg, normalizer=walk_normalizer(), style_presets=presets)
+
+
+class FakeBackend:
+    """Deterministic numpy stand-in with the Protocol's shapes.
+
+    The VAE is the identity (mu = features, tiny variance); the trajectory embedding is the flattened trajectory;
+    the denoiser predicts exactly the noise that leads to ``target = z_content`` with the trajectory in the root
+    dims, plus a style shift and a per-window shift on the joint positions. So the output is the content, moved by
+    the style, with a different offset in every window (seams if windows were not blended).
+    """
+
+    name = "fake"
+
+    def __init__(self, model: ModelFolder):
+        cfg = model.config
+        self.alphas_cumprod = scaled_linear_alphas_cumprod(cfg.diffusion.train_steps, cfg.diffusion.beta_start,
+                                                           cfg.diffusion.beta_end)  # fmt: skip
+        rng = np.random.default_rng(0)
+        self.style_projection = rng.normal(size=(263, cfg.style.embed_dim))
+        self.style_shift = np.zeros((cfg.style.embed_dim, 263))
+        self.style_shift[:, RIC_POSITIONS] = STYLE_SHIFT * rng.normal(size=(cfg.style.embed_dim, 63))
+        self.calls: Counter[str] = Counter()
+        self.batch_sizes: list[int] = []
+
+    def encode_motion(self, feats):
+        self.calls["encode_motion"] += 1
+        return feats.astype(np.float32), np.full(feats.shape, -30.0, np.float32)
+
+    def decode_latent(self, z):
+        self.calls["decode_latent"] += 1
+        return z.astype(np.float32)
+
+    def embed_style(self, feats):
+        self.calls["embed_style"] += 1
+        e = feats.mean(axis=1) @ self.style_projection
+        return (e / np.linalg.norm(e, axis=-1, keepdims=True)).astype(np.float32)
+
+    def encode_trajectory(self, trajectory):
+        self.calls["encode_trajectory"] += 1
+        return trajectory.reshape(len(trajectory), -1).astype(np.float32)
+
+    def predict_noise(self, z_t, t, z_content, style, trajectory_emb):
+        self.calls["predict_noise"] += 1
+        self.batch_sizes.append(len(z_t))
+        target = z_content.astype(np.float64).copy()
+        target[..., 0:3] = trajectory_emb.reshape(len(z_t), -1, 3)
+        target += (style @ self.style_shift)[:, None]
+        target[..., RIC_POSITIONS] += WINDOW_SHIFT * z_content[..., RIC_POSITIONS].mean(axis=1, keepdims=True)
+        a = self.alphas_cumprod[t].reshape(-1, 1, 1)
+        return ((z_t - np.sqrt(a) * target) / np.sqrt(1.0 - a)).astype(np.float32)
+
+
+def max_jump(joints: np.ndarray) -> float:
+    return float(np.linalg.norm(np.diff(joints, axis=0), axis=-1).max())
+
+
+@pytest.fixture()
+def fake() -> tuple[ModelFolder, FakeBackend]:
+    model = fake_model()
+    return model, FakeBackend(model)
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# Windows and placement
+
+
+def test_windows_cover_the_clip_and_blend_weights_sum_to_one() -> None:
+    assert window_starts(20, 32) == [0]
+    for rows in (33, 64, 100, 1199):
+        starts = window_starts(rows, 32)
+        assert starts[0] == 0 and starts[-1] == rows - 32
+        assert all(0 < b - a <= 24 for a, b in zip(starts, starts[1:]))  # overlap >= 25 %
+        coverage = np.zeros(rows)
+        for w, s in zip(blend_weights(starts, 32), starts):
+            coverage[s : s + 32] += w
+        np.testing.assert_allclose(coverage, 1.0)
+
+
+def test_blending_constant_windows_is_continuous() -> None:
+    starts = window_starts(200, 32)
+    windows = np.stack([np.full((32, 1), float(k)) for k in range(len(starts))])  # each window a different level
+    blended = blend_windows(windows, starts, 200)[:, 0]
+    overlap = min(s + 32 - t for s, t in zip(starts, starts[1:]))
+    assert np.abs(np.diff(blended)).max() <= 1.0 / (overlap + 1) + 1e-9
+
+
+def test_placement_inverts_canonicalisation() -> None:
+    walk = demo_walk().astype(np.float64)
+    yaw = quat.from_axis_angle(np.array([0.0, 1.0, 0.0]), np.array(2.1))
+    world = quat.qrot(yaw, walk) + np.array([3.0, 0.25, -1.5])
+    placement = Placement.of(world)
+    np.testing.assert_allclose(placement.to_world(canonicalize(world)), world, atol=1e-4)
+    bigger = world * 1.2  # another skeleton size: the root path comes back exactly
+    np.testing.assert_allclose(Placement.of(bigger).to_world(canonicalize(bigger))[:, 0], bigger[:, 0], atol=1e-4)
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# The pipeline with the fake backend
+
+
+def test_shapes_units_and_the_content_path(fake) -> None:
+    model, backend = fake
+    content = demo_walk()
+    result = transfer(content, demo_walk(3.0), steps=4, model=model, backend=backend)
+    assert result.features.shape == (79, 263) and result.features.dtype == np.float32
+    assert result.joints.shape == (80, 22, 3) and result.joints.dtype == np.float32
+    assert result.contacts.shape == (80, 4) and result.contacts.dtype == bool
+    np.testing.assert_allclose(result.joints[:, 0, [0, 2]], content[:, 0, [0, 2]], atol=2e-3)  # metres, in place
+    assert 0.0 < result.joints[..., 1].max() < 2.0
+    assert set(result.seconds) == {"prepare", "denoise", "decode", "total"}
+    # The fake reconstructs the content, so its contacts are the content's (the toes are down most of the time).
+    assert result.contacts[:, [1, 3]].mean() > 0.4
+
+
+def test_features_in_features_out(fake) -> None:
+    model, backend = fake
+    feats = features_from_joints(demo_walk())
+    result = transfer(feats, feats, steps=3, model=model, backend=backend, foot_lock=False)
+    assert result.features.shape == feats.shape and result.joints.shape == (80, 22, 3)
+    np.testing.assert_allclose(result.features[:, :3], feats[:, :3], atol=1e-5)  # trajectory kept
+
+
+def test_guidance_one_uses_only_the_conditional_prediction(fake) -> None:
+    model, backend = fake
+    session = StyleTransferSession(model, backend)
+    session.prepare(demo_walk(), "elderly")
+    steps = 4
+    session.run(guidance=1.0, steps=steps)
+    windows = len(window_starts(79, FAKE_WINDOW))
+    assert backend.batch_sizes == [windows] * steps  # one call per step, no unconditional half
+    backend.batch_sizes.clear()
+    session.run(guidance=2.5, steps=steps)
+    assert backend.batch_sizes == [2 * windows] * steps  # all windows and both CFG halves in one call
+
+    class NullStyleIsPoison(FakeBackend):
+        def predict_noise(self, z_t, t, z_content, style, trajectory_emb):
+            eps = super().predict_noise(z_t, t, z_content, style, trajectory_emb)
+            eps[np.all(style == 0, axis=-1)] = np.nan
+            return eps
+
+    poisoned = StyleTransferSession(model, NullStyleIsPoison(model))
+    poisoned.prepare(demo_walk(), "elderly")
+    clean = poisoned.run(guidance=1.0, steps=steps)
+    np.testing.assert_array_equal(clean.features, session.run(guidance=1.0, steps=steps).features)
+
+
+def test_cfg_extrapolates_the_style(fake) -> None:
+    model, backend = fake
+    session = StyleTransferSession(model, backend)
+    session.prepare(demo_walk(), "proud")
+    plain = session.run(guidance=0.0, steps=3, foot_lock=False).features  # unconditional: the content
+    one = session.run(guidance=1.0, steps=3, foot_lock=False).features
+    two = session.run(guidance=2.0, steps=3, foot_lock=False).features
+    np.testing.assert_allclose(two - plain, 2.0 * (one - plain), atol=1e-3)
+
+
+def test_rerunning_skips_the_encoders(fake) -> None:
+    model, backend = fake
+    session = StyleTransferSession(model, backend)
+    session.prepare(demo_walk(), demo_walk(2.0))
+    encoders = {k: backend.calls[k] for k in ("encode_motion", "encode_trajectory", "embed_style")}
+    assert all(v == 1 for v in encoders.values())
+    first = session.run(guidance=2.5, seed=0, steps=3)
+    for guidance, seed in ((1.5, 0), (3.0, 7), (2.5, 0)):
+        session.run(guidance=guidance, seed=seed, steps=3)
+    assert {k: backend.calls[k] for k in encoders} == encoders
+    assert backend.calls["predict_noise"] == 4 * 3 and backend.calls["decode_latent"] == 4
+    again = session.run(guidance=2.5, seed=0, steps=3)
+    np.testing.assert_array_equal(first.joints, again.joints)
+    assert again.seconds["prepare"] == 0.0
+
+
+def test_a_minute_of_content_has_no_seams(fake) -> None:
+    model, backend = fake
+    content = demo_walk(60.0)
+    result = transfer(content, "elderly", steps=4, model=model, backend=backend)
+    assert result.joints.shape == content.shape
+    assert len(window_starts(len(content) - 1, FAKE_WINDOW)) > 40
+    assert max_jump(result.joints) <= max_jump(content) + 1e-3
+    # The root path is the content's over the whole minute (integrated over the whole clip, no drift).
+    np.testing.assert_allclose(result.joints[:, 0, [0, 2]], content[:, 0, [0, 2]], atol=5e-3)
+
+
+def test_short_content_is_padded_and_cropped_and_too_short_is_refused(fake) -> None:
+    model, backend = fake
+    short = demo_walk(0.8)  # 16 frames < one window of 32 rows
+    result = transfer(short, "proud", steps=2, model=model, backend=backend)
+    assert result.joints.shape == (16, 22, 3)
+    with pytest.raises(ValueError, match=f"minimum is {MIN_CONTENT_FRAMES} frames"):
+        transfer(demo_walk()[: MIN_CONTENT_FRAMES - 1], "proud", steps=2, model=model, backend=backend)
+
+
+def test_style_presets_mixing_and_embeddings(fake) -> None:
+    model, backend = fake
+    session = StyleTransferSession(model, backend)
+    elderly, proud = model.style_presets["elderly"], model.style_presets["proud"]
+    np.testing.assert_allclose(session.style_embedding("elderly"), elderly, atol=1e-6)
+    mixed = 0.7 * elderly + 0.3 * proud
+    np.testing.assert_allclose(session.style_embedding(["elderly", "proud"], [0.7, 0.3]),
+                               mixed / np.linalg.norm(mixed), atol=1e-6)  # fmt: skip
+    np.testing.assert_allclose(session.style_embedding(3.0 * proud), proud, atol=1e-6)  # embeddings renormalised
+    walk_style = session.style_embedding(demo_walk(9.0))  # a long style: mean of its windows, unit length
+    assert walk_style.shape == (FAKE_EMBED,) and abs(np.linalg.norm(walk_style) - 1) < 1e-5
+    assert backend.calls["embed_style"] == 1  # all windows of the style in one call
+    with pytest.raises(ValueError, match="known presets: elderly, proud"):
+        session.style_embedding("sleepy")
+    with pytest.raises(ValueError, match="2 style weights given for 3 styles"):
+        session.style_embedding(["elderly", "proud", "elderly"], [0.5, 0.5])
+    a = transfer(demo_walk(), ["elderly", "proud"], style_weights=[0.7, 0.3], steps=2, model=model, backend=backend)
+    b = transfer(demo_walk(), mixed, steps=2, model=model, backend=backend)
+    np.testing.assert_allclose(a.features, b.features, atol=1e-5)
+
+
+def test_trajectory_model_uses_the_decoded_root(fake) -> None:
+    model, backend = fake
+    session = StyleTransferSession(model, backend)
+    session.prepare(demo_walk(), "proud")
+    keep = session.run(steps=2, trajectory="keep")
+    own = session.run(steps=2, trajectory="model")
+    np.testing.assert_allclose(own.features[:, :3], keep.features[:, :3], atol=1e-4)  # the fake decodes the path
+    with pytest.raises(ValueError, match="trajectory"):
+        session.run(steps=2, trajectory="straight")  # type: ignore[arg-type]
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# An untrained tiny torch model folder
+
+
+def make_tiny_model_folder(folder: Path, seed: int = 0) -> Path:
+    """A model folder with randomly initialised tiny networks (as training writes it)."""
+    torch = pytest.importorskip("torch")
+    from safetensors.torch import save_file
+
+    from mcm_ldm_core.networks import MCMLDM, MotionVAE, StyleEncoder
+
+    cfg = load_config("tiny")
+    torch.manual_seed(seed)
+    folder.mkdir(parents=True, exist_ok=True)
+    for module, name in ((MotionVAE(cfg.vae, window=cfg.window), VAE_WEIGHTS_FILE),
+                         (StyleEncoder(cfg.style, window=cfg.window), STYLE_WEIGHTS_FILE),
+                         (MCMLDM(cfg), LDM_WEIGHTS_FILE)):  # fmt: skip
+        save_file({k: v.contiguous() for k, v in module.state_dict().items()}, str(folder / name))
+    (folder / CONFIG_FILE).write_text(cfg.to_toml())
+    walk_normalizer().save(folder / STATS_FILE)
+    rng = np.random.default_rng(seed)
+    save_style_presets(folder / STYLE_PRESETS_FILE, {"elderly": rng.normal(size=cfg.style.embed_dim),
+                                                     "proud": rng.normal(size=cfg.style.embed_dim)})  # fmt: skip
+    return folder
+
+
+@pytest.fixture(scope="module")
+def tiny_model(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    return make_tiny_model_folder(tmp_path_factory.mktemp("tiny_model"))
+
+
+def test_model_folder_reads_everything(tiny_model: Path) -> None:
+    model = ModelFolder.load(tiny_model)
+    assert model.config.name == "tiny" and model.config.window == 16
+    assert sorted(model.style_presets) == ["elderly", "proud"]
+    assert model.style_presets["proud"].shape == (model.config.style.embed_dim,)
+    assert model.weight_path(VAE_WEIGHTS_FILE).name == VAE_WEIGHTS_FILE
+
+
+@pytest.mark.parametrize("broken", [CONFIG_FILE, STATS_FILE, STYLE_PRESETS_FILE, VAE_WEIGHTS_FILE, LDM_WEIGHTS_FILE])
+@pytest.mark.parametrize("how", ["missing", "garbage"])
+def test_missing_or_broken_model_files_are_named(tiny_model: Path, tmp_path: Path, broken: str, how: str) -> None:
+    from mcm_ldm_core.runtime import load_backend
+
+    folder = tmp_path / "model"
+    folder.mkdir()
+    for path in tiny_model.iterdir():
+        (folder / path.name).write_bytes(path.read_bytes())
+    if how == "missing":
+        if broken == STYLE_PRESETS_FILE:
+            pytest.skip("style presets are optional")
+        (folder / broken).unlink()
+    else:
+        (folder / broken).write_bytes(b"\x00garbage\xff[")
+    with pytest.raises(ModelNotFoundError, match=broken.replace(".", r"\.")):
+        load_backend(folder, "cpu")
+
+
+def test_weights_of_another_configuration_are_refused(tiny_model: Path, tmp_path: Path) -> None:
+    from mcm_ldm_core.runtime import load_backend
+
+    folder = tmp_path / "model"
+    folder.mkdir()
+    for path in tiny_model.iterdir():
+        (folder / path.name).write_bytes(path.read_bytes())
+    cfg = load_config("tiny")
+    (folder / CONFIG_FILE).write_text(replace(cfg, denoiser=replace(cfg.denoiser, d_model=48)).to_toml())
+    with pytest.raises(ModelNotFoundError, match="ldm.safetensors"):
+        load_backend(folder, "cpu")
+
+
+def test_torch_backend_shapes(tiny_model: Path) -> None:
+    from mcm_ldm_core.runtime import Backend, load_backend
+
+    backend = load_backend(tiny_model, "cpu")
+    assert isinstance(backend, Backend) and backend.name == "torch"
+    cfg = ModelFolder.load(tiny_model).config
+    feats = np.random.default_rng(0).normal(size=(3, cfg.window, 263)).astype(np.float32)
+    mu, logvar = backend.encode_motion(feats)
+    assert mu.shape == logvar.shape == (3, cfg.latent_tokens, cfg.vae.latent_dim)
+    assert backend.decode_latent(mu).shape == (3, cfg.window, 263)
+    style = backend.embed_style(feats)
+    np.testing.assert_allclose(np.linalg.norm(style, axis=-1), 1.0, atol=1e-5)
+    traj = backend.encode_trajectory(feats[..., :3])
+    eps = backend.predict_noise(mu, np.array([0, 500, 999]), mu, style, traj)
+    assert eps.shape == mu.shape and eps.dtype == np.float32
+
+
+def test_tiny_model_is_deterministic_and_guidance_one_is_conditional(tiny_model: Path) -> None:
+    session = StyleTransferSession(tiny_model, device="cpu")
+    session.prepare(demo_walk(), [demo_walk(2.0), "elderly"], [0.5, 0.5])
+    a = session.run(guidance=2.5, seed=3, steps=5)
+    b = session.run(guidance=2.5, seed=3, steps=5)
+    c = session.run(guidance=2.5, seed=4, steps=5)
+    np.testing.assert_array_equal(a.features, b.features)
+    np.testing.assert_array_equal(a.joints, b.joints)
+    assert np.abs(a.features - c.features).max() > 1e-3
+    fresh = transfer(demo_walk(), [demo_walk(2.0), "elderly"], style_weights=[0.5, 0.5], guidance=2.5, seed=3,
+                     steps=5, model=tiny_model, device="cpu")  # fmt: skip
+    np.testing.assert_array_equal(fresh.features, a.features)
+
+
+def test_tiny_model_keeps_the_content_path(tiny_model: Path) -> None:
+    content = demo_walk()
+    keep = transfer(content, "proud", steps=3, model=tiny_model, device="cpu", foot_lock=False)
+    np.testing.assert_allclose(keep.joints[:, 0, [0, 2]], content[:, 0, [0, 2]], atol=2e-3)
+    own = transfer(content, "proud", steps=3, model=tiny_model, device="cpu", trajectory="model")
+    assert np.abs(own.joints[:, 0, [0, 2]] - content[:, 0, [0, 2]]).max() > 0.05
+
+
+def test_tiny_model_minute_long_output_has_no_seams(tiny_model: Path) -> None:
+    """The largest joint jump stays below the content's own, and the steps where a window's weight starts or ends
+    are no jumpier on average than any other (no systematic seam)."""
+    content = demo_walk(60.0)
+    result = transfer(content, "elderly", steps=3, model=tiny_model, device="cpu")
+    assert result.joints.shape == content.shape
+    np.testing.assert_allclose(result.joints[:, 0, [0, 2]], content[:, 0, [0, 2]], atol=5e-3)
+    assert max_jump(result.joints) <= max_jump(content)
+    window = ModelFolder.load(tiny_model).config.window
+    starts = window_starts(len(content) - 1, window)
+    jumps = np.linalg.norm(np.diff(result.joints, axis=0), axis=-1).max(axis=1)  # (T-1,) largest joint move
+    edges = sorted({s - 1 for s in starts[1:]} | {s + window - 1 for s in starts[:-1]})
+    assert jumps[edges].mean() <= 1.1 * jumps.mean()
