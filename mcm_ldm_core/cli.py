@@ -91,7 +91,8 @@ def _run_preview(args: argparse.Namespace) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from .transfer_command import add_demo_parser, add_transfer_parser  # they import CommandError from here
+    from .training.commands import add_train_parser  # these modules import CommandError from here
+    from .transfer_command import add_demo_parser, add_transfer_parser
 
     parser = argparse.ArgumentParser(
         prog="mcm-ldm",
@@ -102,6 +103,7 @@ def build_parser() -> argparse.ArgumentParser:
     add_transfer_parser(subparsers)
     _add_data(subparsers)
     _add_preview(subparsers)
+    add_train_parser(subparsers)
     return parser
 
 

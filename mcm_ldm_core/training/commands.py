@@ -1,0 +1,121 @@
+"""``mcm-ldm train vae|style|ldm``: train one stage into a run folder (torch is imported only when it runs).
+
+Train the stages in order into the same ``--out``: ``vae``, ``style`` (independent of the VAE), then ``ldm``
+(needs both). ``--tiny`` trains the ``tiny`` configuration on the first ``TINY_CLIPS`` training clips (seconds).
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+from . import TrainingError
+
+STAGE_NAMES = ("vae", "style", "ldm")
+DEVICES = ("auto", "cpu", "cuda")
+TINY_CLIPS = 24  # the first training clips: on the Bandai Namco data, two part-1 contents in all their styles
+TINY_CONFIG = "tiny"
+
+
+def add_train_parser(subparsers: argparse._SubParsersAction) -> None:
+    """Register ``train`` (handler: :func:`run_train`)."""
+    train = subparsers.add_parser(
+        "train", help="train one stage of the model (vae, style, then ldm) into a run folder",
+        description="Train one stage into a run folder (a model folder plus checkpoints and logs). "
+                    "Order: vae, style, ldm (the ldm stage needs the other two in the same --out).",
+    )  # fmt: skip
+    train.add_argument("stage", choices=STAGE_NAMES, help="the stage to train")
+    train.add_argument("--config", default="default", help="configuration name (default, paper, tiny) or .toml file")
+    train.add_argument("--data", type=Path, default=None, help="built data set folder (default: the user cache)")
+    train.add_argument("--out", type=Path, required=True, help="run folder, e.g. runs/NAME")
+    train.add_argument("--resume", action="store_true", help="continue the stage from its checkpoint in --out")
+    train.add_argument("--seed", type=int, default=0, help="random seed (default 0; a resumed run keeps its own)")
+    train.add_argument("--device", choices=DEVICES, default="auto", help="auto: cuda when available, else cpu")
+    train.add_argument("--tiny", action="store_true",
+                       help=f"the {TINY_CONFIG} configuration on the first {TINY_CLIPS} training clips (seconds)")
+    train.add_argument("--max-minutes", type=float, default=None,
+                       help="training time limit of the whole stage, across resumes (default: the config's)")
+    train.add_argument("--max-steps", type=int, default=None, help="step limit of the stage (default: the config's)")
+    train.set_defaults(handler=run_train)
+
+
+def run_train(args: argparse.Namespace) -> int:
+    from ..cli import CommandError
+    from ..config import ConfigError
+    from ..data import DatasetError
+
+    try:
+        train(args.stage, config=args.config, data=args.data, out=args.out, resume=args.resume, seed=args.seed,
+              device=args.device, tiny=args.tiny, max_minutes=args.max_minutes, max_steps=args.max_steps)  # fmt: skip
+    except (TrainingError, DatasetError, ConfigError) as error:
+        raise CommandError(str(error)) from None
+    return 0
+
+
+def resolve_device(name: str) -> Any:
+    """``auto`` -> cuda when available, else cpu; ``cuda`` without a GPU is a TrainingError."""
+    import torch
+
+    if name == "auto":
+        name = "cuda" if torch.cuda.is_available() else "cpu"
+    if name == "cuda" and not torch.cuda.is_available():
+        raise TrainingError("--device cuda: no CUDA GPU is available to torch")
+    return torch.device(name)
+
+
+def train(
+    stage: str,
+    *,
+    out: Path,
+    config: str | Path = "default",
+    data: Path | None = None,
+    resume: bool = False,
+    seed: int = 0,
+    device: str = "auto",
+    tiny: bool = False,
+    max_minutes: float | None = None,
+    max_steps: int | None = None,
+    progress: bool = True,
+    log: Callable[[str], None] = print,
+) -> dict[str, Any]:
+    """Train one stage into the run folder ``out``; returns its run.json entry."""
+    from ..config import load_config
+    from ..data import Dataset, default_dataset_dir
+    from .loop import RunFolder, RunInfo, seed_everything, train_stage
+    from .stages import build_stage, check_inputs
+    from .windows import ClipWindows, Labels, group_key
+
+    if stage not in STAGE_NAMES:
+        raise TrainingError(f"unknown stage {stage!r}; known: {', '.join(STAGE_NAMES)}")
+    cfg = load_config(TINY_CONFIG if tiny else config)
+    run = RunFolder(Path(out))
+    check_inputs(stage, run)
+    dataset_dir = Path(data) if data is not None else default_dataset_dir()
+    dataset = Dataset.load(dataset_dir)
+    train_clips, val_clips = dataset.split("train"), dataset.split("val")
+    if tiny:
+        train_clips = train_clips[:TINY_CLIPS]
+        groups = {group_key(c) for c in train_clips}
+        val_clips = [c for c in val_clips if group_key(c) in groups]
+    if not train_clips:
+        raise TrainingError(f"the data set at {dataset_dir} has no training clips")
+    labels = Labels.of(train_clips + val_clips)
+    train_windows = ClipWindows.from_dataset(dataset, train_clips, cfg.window, labels)
+    if val_clips:
+        validation_split, val_windows = "val", ClipWindows.from_dataset(dataset, val_clips, cfg.window, labels)
+    else:
+        log(f"{stage}: no validation clips; validating on the training clips")
+        validation_split, val_windows = "train", train_windows
+    train_cfg = getattr(cfg, f"train_{stage}")
+    limits = {"max_minutes": max_minutes, "max_steps": max_steps}
+    train_cfg = dataclasses.replace(train_cfg, **{k: v for k, v in limits.items() if v is not None})
+
+    run.prepare(cfg, dataset.normalizer)
+    torch_device = resolve_device(device)
+    info = RunInfo(cfg, seed, dataset_dir, len(train_clips), validation_split)
+    seed_everything(seed)  # module initialisation is part of the seeded run
+    built = build_stage(stage, cfg, train_windows, val_windows, dataset.normalizer, run, torch_device)
+    return train_stage(built, train_cfg, run, info, resume=resume, progress=progress, log=log)
