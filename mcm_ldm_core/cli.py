@@ -91,7 +91,8 @@ def _run_preview(args: argparse.Namespace) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from .training.commands import add_train_parser  # these modules import CommandError from here
+    from .export_command import add_export_parser  # these modules import CommandError from here
+    from .training.commands import add_train_parser
     from .transfer_command import add_demo_parser, add_transfer_parser
 
     parser = argparse.ArgumentParser(
@@ -104,6 +105,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_data(subparsers)
     _add_preview(subparsers)
     add_train_parser(subparsers)
+    add_export_parser(subparsers)
     return parser
 
 

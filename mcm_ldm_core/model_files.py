@@ -131,3 +131,37 @@ def load_style_presets(path: str | Path, embed_dim: int) -> dict[str, np.ndarray
                 f"{path}: style preset {name!r} must be {embed_dim} finite numbers, got shape {vector.shape}"
             )
     return presets
+
+
+WEIGHT_FILES = (VAE_WEIGHTS_FILE, STYLE_WEIGHTS_FILE, LDM_WEIGHTS_FILE)
+MODEL_FOLDER_FILES = (CONFIG_FILE, STATS_FILE, *WEIGHT_FILES, STYLE_PRESETS_FILE)
+
+
+def pack_model_folder(source: str | Path, target: str | Path, *, half: bool = True) -> list[Path]:
+    """Copy the model files of a run folder ``source`` into the model folder ``target`` (nothing else: no
+    checkpoints or logs); with ``half`` the weights are stored as float16 (backends load them as float32).
+
+    Returns the files written. Needs every file of a model folder in ``source``.
+    """
+    from safetensors.numpy import load_file, save_file  # numpy only: no torch needed
+
+    source, target = Path(source), Path(target)
+    missing = [name for name in MODEL_FOLDER_FILES if not (source / name).is_file()]
+    if missing:
+        raise ModelNotFoundError(f"{source}: not a complete model folder (missing {', '.join(missing)})")
+    ModelFolder.load(source)  # refuse broken configuration, statistics or presets before writing anything
+    target.mkdir(parents=True, exist_ok=True)
+    written = []
+    for name in MODEL_FOLDER_FILES:
+        out = target / name
+        tmp = out.with_name(f".{name}.tmp")
+        if name in WEIGHT_FILES:
+            tensors = load_file(str(source / name))
+            if half:
+                tensors = {k: v.astype(np.float16) if v.dtype == np.float32 else v for k, v in tensors.items()}
+            save_file(tensors, str(tmp))
+        else:
+            tmp.write_bytes((source / name).read_bytes())
+        tmp.replace(out)
+        written.append(out)
+    return written

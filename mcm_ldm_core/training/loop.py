@@ -37,13 +37,12 @@ from safetensors.torch import save_file
 from torch import nn
 
 from ..config import ModelConfig, TrainConfig, model_config_from_dict
+from ..model_files import CONFIG_FILE, STATS_FILE
 from ..motion import Normalizer
 from . import TrainingError
 
 GRAD_CLIP_NORM = 1.0  # global gradient-norm clip of every stage
 RUN_FILE = "run.json"
-CONFIG_FILE = "config.toml"
-STATS_FILE = "stats.npz"
 
 
 # ---------------------------------------------------------------------------------------------------------------

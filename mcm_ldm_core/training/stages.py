@@ -36,6 +36,7 @@ from torch import Tensor, nn
 from ..config import ModelConfig
 from ..diffusion import scaled_linear_alphas_cumprod
 from ..motion import FEATURE_DIM, FOOT_CONTACTS, ROOT, ROOT_LINEAR_VELOCITY, ROOT_YAW_VELOCITY, Normalizer
+from ..model_files import STYLE_PRESETS_FILE, save_style_presets
 from ..motion import joints_from_features
 from ..networks import MCMLDM, MotionVAE, StyleEncoder, sample_latent
 from . import TrainingError
@@ -54,12 +55,12 @@ CONTACT_LOSS_WEIGHT = 2.0
 SUPCON_TEMPERATURE = 0.1
 CLIPS_PER_STYLE = 8  # style batches: about batch_size / this many styles
 ADVERSARY_WEIGHT = 0.3  # gradient-reversal strength of the content adversary
+SPREAD_WEIGHT = 1.0  # weight of the within-style spread (content-invariance) term
 KNN_K = 5
 STYLE_VAL_BATCHES = 4
 
 LDM_VAL_BATCHES = 8
 TRAJECTORY = slice(ROOT_YAW_VELOCITY.start, ROOT_LINEAR_VELOCITY.stop)  # dims 0..2: zeroed in content, = trajectory
-PRESETS_FILE = "style_presets.npz"
 
 
 def _tensor(x: np.ndarray, device: torch.device) -> Tensor:
@@ -160,18 +161,28 @@ class VAEStage(Stage):
 # ---------------------------------------------------------------------------------------------------------------
 
 
-def supervised_contrastive_loss(embeddings: Tensor, labels: Tensor, temperature: float) -> Tensor:
+def supervised_contrastive_loss(embeddings: Tensor, labels: Tensor, temperature: float,
+                                neutral: Tensor | None = None) -> Tensor:  # fmt: skip
     """SupCon (Khosla et al. 2020, L_out) over unit embeddings (B, E) with integer labels (B,); anchors without a
-    positive are left out."""
+    positive are left out. ``neutral`` (B, B) bool marks pairs that are neither positives nor negatives."""
     logits = embeddings @ embeddings.T / temperature  # (B, B)
     self_mask = torch.eye(len(labels), dtype=torch.bool, device=labels.device)
-    logits = logits.masked_fill(self_mask, float("-inf"))
+    ignored = self_mask if neutral is None else self_mask | neutral
+    logits = logits.masked_fill(ignored, float("-inf"))
     log_prob = logits - torch.logsumexp(logits, dim=1, keepdim=True)
-    positives = (labels[:, None] == labels[None, :]) & ~self_mask
+    positives = (labels[:, None] == labels[None, :]) & ~ignored
     counts = positives.sum(dim=1)
     has_positive = counts > 0
     mean_log_prob = torch.where(positives, log_prob, torch.zeros_like(log_prob)).sum(dim=1)
     return -(mean_log_prob[has_positive] / counts[has_positive]).mean()
+
+
+def style_spread(embeddings: Tensor, styles: Tensor) -> Tensor:
+    """Mean squared distance of each embedding (B, E) from its style's batch centroid: what is left inside a style
+    cluster is content (and take) information, which the style extractor should not carry."""
+    onehot = F.one_hot(styles).to(embeddings.dtype)  # (B, S)
+    centroids = (onehot.T @ embeddings) / onehot.sum(dim=0).clamp(min=1)[:, None]  # (S, E)
+    return ((embeddings - centroids[styles]) ** 2).sum(dim=1).mean()
 
 
 class _GradientReversal(torch.autograd.Function):
@@ -198,13 +209,17 @@ class ContentAdversary(nn.Module):
 
 
 def knn_accuracy(query: np.ndarray, query_labels: np.ndarray, base: np.ndarray, base_labels: np.ndarray,
-                 k: int = KNN_K, leave_one_out: bool = False) -> float:  # fmt: skip
+                 k: int = KNN_K, leave_one_out: bool = False,
+                 exclude: tuple[np.ndarray, np.ndarray] | None = None) -> float:  # fmt: skip
     """Top-1 accuracy of a k-NN vote (cosine on unit vectors; ties go to the label with the larger summed
     similarity) of ``query`` (Q, E) against ``base`` (M, E). ``leave_one_out``: query and base are the same clips,
-    and a clip may not vote for itself."""
+    and a clip may not vote for itself. ``exclude`` = (query groups (Q,), base groups (M,)): a base clip of the
+    query's own group may not vote (e.g. other takes of the same (content, style) pair)."""
     sims = query @ base.T  # (Q, M)
     if leave_one_out:
         np.fill_diagonal(sims, -np.inf)
+    if exclude is not None:
+        sims = np.where(exclude[0][:, None] == exclude[1][None, :], -np.inf, sims)
     k = min(k, base.shape[0] - int(leave_one_out))
     nearest = np.argsort(-sims, axis=1)[:, :k]
     correct = 0
@@ -246,9 +261,14 @@ class StyleStage(Stage):
         emb = self.encoder(_tensor(self.train.random_windows(clips, rng), self.device))
         styles = torch.from_numpy(self.train.style_ids[clips]).to(self.device)
         contents = torch.from_numpy(self.train.content_ids[clips]).to(self.device)
-        supcon = supervised_contrastive_loss(emb, styles, SUPCON_TEMPERATURE)
+        # Same (content, style) pairs are neutral: positives must share the style across different contents.
+        same_pair = (styles[:, None] == styles[None, :]) & (contents[:, None] == contents[None, :])
+        supcon = supervised_contrastive_loss(emb, styles, SUPCON_TEMPERATURE, neutral=same_pair)
+        spread = style_spread(emb, styles)
         adversary = F.cross_entropy(self.adversary(emb), contents)
-        return supcon + adversary, {"supcon": float(supcon.detach()), "adversary_ce": float(adversary.detach())}
+        total = supcon + SPREAD_WEIGHT * spread + adversary
+        return total, {"supcon": float(supcon.detach()), "spread": float(spread.detach()),
+                       "adversary_ce": float(adversary.detach())}  # fmt: skip
 
     def clip_embeddings(self, tiles: tuple[np.ndarray, np.ndarray], num_clips: int) -> np.ndarray:
         """Clip embeddings (clips, E): mean of each clip's window embeddings, renormalised."""
@@ -266,27 +286,31 @@ class StyleStage(Stage):
         base = self.clip_embeddings(self.train_tiles, len(self.train))
         same = self.val is self.train  # no validation clips: leave-one-out on the training clips
         query = base if same else self.clip_embeddings(self.val_tiles, len(self.val))
-        figures = {
-            f"{kind}_knn_accuracy": knn_accuracy(query, getattr(self.val, f"{kind}_ids"), base,
-                                                 getattr(self.train, f"{kind}_ids"), leave_one_out=same)
-            for kind in ("style", "content")
-        }  # fmt: skip
+        val, train = self.val, self.train
+        pairs = (val.content_ids * 1000 + val.style_ids, train.content_ids * 1000 + train.style_ids)
+        figures = {}
+        for kind in ("style", "content"):
+            labels = (getattr(val, f"{kind}_ids"), getattr(train, f"{kind}_ids"))
+            figures[f"{kind}_knn_accuracy"] = knn_accuracy(query, labels[0], base, labels[1], leave_one_out=same)
+            # The same, with other takes of the query's own (content, style) pair kept out of the vote: any
+            # embedding that tells takes of a pair apart from the rest gets the content right otherwise.
+            figures[f"{kind}_knn_accuracy_other_pairs"] = knn_accuracy(
+                query, labels[0], base, labels[1], leave_one_out=same, exclude=pairs)
         return Validation(float(np.mean(losses)), {k: round(float(v), 4) for k, v in figures.items()})
 
     def finish(self, run: RunFolder) -> dict[str, Any]:
         presets = style_presets(self.clip_embeddings(self.train_tiles, len(self.train)), self.train)
-        write_atomically(run.path / PRESETS_FILE, lambda tmp: np.savez(tmp, **presets))
+        write_atomically(run.path / STYLE_PRESETS_FILE, lambda tmp: save_style_presets(tmp, presets))
         return {"style_presets": sorted(presets)}
 
 
 def style_presets(clip_embeddings: np.ndarray, windows: ClipWindows) -> dict[str, np.ndarray]:
-    """Per-style mean of the clip embeddings, renormalised: style name -> (E,) float32."""
+    """Per-style mean of the clip embeddings: style name -> (E,) (saving renormalises them)."""
     presets = {}
     for s, name in enumerate(windows.labels.styles):
         members = clip_embeddings[windows.style_ids == s]
         if len(members):
-            mean = members.mean(axis=0)
-            presets[name] = (mean / np.linalg.norm(mean)).astype(np.float32)
+            presets[name] = members.mean(axis=0)
     return presets
 
 

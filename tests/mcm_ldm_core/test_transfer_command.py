@@ -2,17 +2,13 @@
 
 from __future__ import annotations
 
-import argparse
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-from mcm_ldm_core.cli import EXIT_USER_ERROR, CommandError
+from mcm_ldm_core.cli import EXIT_USER_ERROR, main
 from mcm_ldm_core.demo_clip import demo_walk
-from mcm_ldm_core.model_files import ModelNotFoundError
-from mcm_ldm_core.transfer_command import add_demo_parser, add_transfer_parser
 from retarget.bvh import read_bvh
 from tests.mcm_ldm_core.test_pipeline import make_tiny_model_folder
 
@@ -39,20 +35,6 @@ Frame Time: 0.033333
 """
 
 
-def run_command(argv: list[str]) -> int:
-    """What ``mcm_ldm_core.cli.main`` does with these sub-commands: the handler's code, or 2 for user errors."""
-    parser = argparse.ArgumentParser(prog="mcm-ldm")
-    subparsers = parser.add_subparsers(dest="command", required=True)
-    add_transfer_parser(subparsers)
-    add_demo_parser(subparsers)
-    args = parser.parse_args(argv)
-    try:
-        return int(args.handler(args))
-    except (CommandError, ModelNotFoundError) as error:
-        print(f"mcm-ldm {args.command}: error: {error}", file=sys.stderr)
-        return EXIT_USER_ERROR
-
-
 @pytest.fixture(scope="module")
 def tiny_model(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return make_tiny_model_folder(tmp_path_factory.mktemp("tiny_model"))
@@ -73,7 +55,7 @@ def transfer_args(model: Path, content: Path, output: Path, *extra: str) -> list
 def test_npy_content_to_every_output_kind(tiny_model: Path, walk_npy: Path, tmp_path: Path) -> None:
     out = tmp_path / "out"
     for name in ("x.npy", "x_263.npy", "x.bvh"):
-        code = run_command(transfer_args(tiny_model, walk_npy, out / name, "--style-preset", "elderly"))
+        code = main(transfer_args(tiny_model, walk_npy, out / name, "--style-preset", "elderly"))
         assert code == 0
     joints = np.load(out / "x.npy")
     assert joints.shape == (80, 22, 3) and joints.dtype == np.float32
@@ -92,7 +74,7 @@ def test_bvh_content_comes_back_on_its_own_skeleton(tiny_model: Path, bandai_cli
     args = transfer_args(
         tiny_model, content, out, "--style", str(old), "--style", str(run), "--style-weights", "0.7,0.3"
     )
-    assert run_command(args) == 0
+    assert main(args) == 0
     source, result = read_bvh(content), read_bvh(out)
     assert result.skeleton.names == source.skeleton.names
     np.testing.assert_array_equal(result.skeleton.parents, source.skeleton.parents)
@@ -100,7 +82,7 @@ def test_bvh_content_comes_back_on_its_own_skeleton(tiny_model: Path, bandai_cli
 
 
 def error_of(capsys: pytest.CaptureFixture[str], argv: list[str]) -> str:
-    assert run_command(argv) == EXIT_USER_ERROR
+    assert main(argv) == EXIT_USER_ERROR
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1, err
     return err
@@ -160,7 +142,7 @@ def test_unmappable_skeleton_names_the_missing_joints(tiny_model: Path, tmp_path
 def test_demo_writes_a_bvh_per_preset_and_a_preview(tiny_model: Path, tmp_path: Path) -> None:
     pytest.importorskip("PIL")
     out = tmp_path / "demo"
-    assert run_command(["demo", "--out", str(out), "--model", str(tiny_model), "--steps", "2", "--device", "cpu"]) == 0
+    assert main(["demo", "--out", str(out), "--model", str(tiny_model), "--steps", "2", "--device", "cpu"]) == 0
     assert sorted(p.name for p in out.iterdir()) == ["content.bvh", "elderly.bvh", "preview.gif", "proud.bvh"]
     for name in ("content.bvh", "elderly.bvh", "proud.bvh"):
         assert read_bvh(out / name).num_frames == len(demo_walk())
@@ -170,7 +152,7 @@ def test_demo_with_the_users_clip(tiny_model: Path, walk_npy: Path, tmp_path: Pa
     pytest.importorskip("PIL")
     out = tmp_path / "demo"
     argv = ["demo", "--out", str(out), "--model", str(tiny_model), "--steps", "1", "--content", str(walk_npy)]
-    assert run_command(argv) == 0
+    assert main(argv) == 0
     assert (out / "proud.bvh").exists()
 
 
