@@ -203,6 +203,53 @@ def _feature_ik(joints_m: np.ndarray) -> np.ndarray:
 # Public API
 
 
+def _uniform_skeleton(joints_m: np.ndarray, root_scale: float) -> np.ndarray:
+    """Bones re-proportioned to ``smpl22.BONE_LENGTHS_M`` and the root path scaled by ``root_scale``."""
+    return smpl22.reproportion(joints_m) + joints_m[:, :1] * (root_scale - 1.0)
+
+
+@dataclass(frozen=True)
+class Placement:
+    """The transform HumanML3D's preprocessing applies to a clip, so that it can be undone on a generated one.
+
+    ``root_scale``: the root path's scale (target / source leg length); ``floor_y``: the height removed (after
+    scaling); ``origin_xz (2,)``: frame 0's root x, z removed (after scaling); ``yaw (4,)``: the quaternion turning
+    the clip's first facing onto +Z.
+    """
+
+    root_scale: float
+    floor_y: float
+    origin_xz: np.ndarray
+    yaw: np.ndarray
+
+    @classmethod
+    def of(cls, joints_m: np.ndarray) -> Placement:
+        """The placement of ``joints_m (T, 22, 3)``, as `canonicalize` computes it."""
+        joints_m = _check_joints(joints_m, min_frames=1)
+        src_leg = sum(np.linalg.norm(joints_m[0, j] - joints_m[0, smpl22.PARENTS[j]]) for j in _LEG_JOINTS)
+        if src_leg < 1e-6:
+            raise ValueError("joints_m has a degenerate right leg on frame 0 (zero length); cannot scale the skeleton")
+        root_scale = float(sum(smpl22.BONE_LENGTHS_M[j] for j in _LEG_JOINTS) / src_leg)
+        scaled = _uniform_skeleton(joints_m, root_scale)
+        r_hip, l_hip, r_shoulder, l_shoulder = smpl22.FACE_JOINTS
+        first = scaled[0]
+        across = (first[r_hip] - first[l_hip]) + (first[r_shoulder] - first[l_shoulder])
+        return cls(root_scale, float(scaled[..., 1].min()), scaled[0, 0, [0, 2]].copy(), _yaw_to_face_z(across))
+
+    def to_canonical(self, joints_m: np.ndarray) -> np.ndarray:
+        """World joints ``(T, 22, 3)`` -> canonical joints (float64), SMPL proportions."""
+        positions = _uniform_skeleton(np.asarray(joints_m, dtype=np.float64), self.root_scale)
+        positions -= np.array([self.origin_xz[0], self.floor_y, self.origin_xz[1]])
+        return quat.qrot(self.yaw, positions)
+
+    def to_world(self, canonical_m: np.ndarray) -> np.ndarray:
+        """Canonical joints ``(T, 22, 3)`` -> the clip's world frame (float32), keeping SMPL proportions."""
+        world = quat.qrot(quat.qinv(self.yaw), np.asarray(canonical_m, dtype=np.float64))
+        world += np.array([self.origin_xz[0], self.floor_y, self.origin_xz[1]])
+        world -= world[:, :1] * ((self.root_scale - 1.0) / self.root_scale)
+        return world.astype(np.float32)
+
+
 def canonicalize(joints_m: np.ndarray) -> np.ndarray:
     """HumanML3D's preprocessing: ``joints_m (T, 22, 3)`` metres -> canonical joints ``(T, 22, 3)`` float64.
 
@@ -214,21 +261,7 @@ def canonicalize(joints_m: np.ndarray) -> np.ndarray:
     4. A yaw about the origin makes the first frame face +Z, with
        ``across = (right_hip - left_hip) + (right_shoulder - left_shoulder)``, ``forward = cross(Y, across)``.
     """
-    joints_m = _check_joints(joints_m, min_frames=1)
-    src_leg = sum(np.linalg.norm(joints_m[0, j] - joints_m[0, smpl22.PARENTS[j]]) for j in _LEG_JOINTS)
-    if src_leg < 1e-6:
-        raise ValueError("joints_m has a degenerate right leg on frame 0 (zero length); cannot scale the skeleton")
-    tgt_leg = sum(smpl22.BONE_LENGTHS_M[j] for j in _LEG_JOINTS)
-    root = joints_m[:, :1]
-    positions = smpl22.reproportion(joints_m) + root * (tgt_leg / src_leg - 1.0)
-
-    positions[..., 1] -= positions[..., 1].min()
-    positions -= positions[0, 0] * np.array([1.0, 0.0, 1.0])
-
-    r_hip, l_hip, r_shoulder, l_shoulder = smpl22.FACE_JOINTS
-    first = positions[0]
-    across = (first[r_hip] - first[l_hip]) + (first[r_shoulder] - first[l_shoulder])
-    return quat.qrot(_yaw_to_face_z(across), positions)
+    return Placement.of(joints_m).to_canonical(joints_m)
 
 
 def foot_contacts(joints_m: np.ndarray, threshold: float = CONTACT_THRESHOLD) -> np.ndarray:

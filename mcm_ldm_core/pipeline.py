@@ -30,7 +30,6 @@ from typing import Literal, Union
 
 import numpy as np
 
-from retarget import quaternion as quat
 from retarget import smpl22
 
 from .diffusion import ddim_sample, scaled_linear_alphas_cumprod
@@ -42,6 +41,7 @@ from .motion import (
     FPS,
     LOCAL_VELOCITIES,
     ROOT_LINEAR_VELOCITY,
+    Placement,
     ROOT_YAW_VELOCITY,
     features_from_joints,
     joints_from_features,
@@ -60,52 +60,6 @@ Trajectory = Literal["keep", "model"]
 MotionInput = np.ndarray  # joints (T, 22, 3) or features (T-1, 263)
 StyleInput = Union[str, np.ndarray]  # a preset name, joints, features, or a style embedding (E,)
 Progress = Callable[[int, int], None]
-
-
-# ----------------------------------------------------------------------------------------------------------------
-# Placement: the transform canonicalisation applies
-
-
-@dataclass(frozen=True)
-class Placement:
-    """The transform ``motion.canonicalize`` applies to a clip (beyond re-proportioning the bones).
-
-    ``root_scale``: the root path's scale (SMPL leg length / the clip's); ``floor_y``: the height removed (after
-    scaling); ``origin_xz (2,)``: frame 0's root x, z removed (after scaling); ``yaw (4,)``: the quaternion turning
-    the clip's first facing onto +Z. ``to_world`` undoes all four, keeping SMPL proportions.
-    """
-
-    root_scale: float
-    floor_y: float
-    origin_xz: np.ndarray
-    yaw: np.ndarray
-
-    @classmethod
-    def of(cls, joints_m: np.ndarray) -> Placement:
-        """The placement of ``joints_m (T, 22, 3)``, computed as ``motion.canonicalize`` does."""
-        joints = np.asarray(joints_m, dtype=np.float64)
-        leg_joints = (smpl22.JOINT_INDEX["right_knee"], smpl22.JOINT_INDEX["right_ankle"])
-        source_leg = sum(np.linalg.norm(joints[0, j] - joints[0, smpl22.PARENTS[j]]) for j in leg_joints)
-        root_scale = sum(smpl22.BONE_LENGTHS_M[j] for j in leg_joints) / source_leg
-        scaled = smpl22.reproportion(joints) + joints[:, :1] * (root_scale - 1.0)
-        floor_y = float(scaled[..., 1].min())
-        origin_xz = scaled[0, 0, [0, 2]].copy()
-        r_hip, l_hip, r_shoulder, l_shoulder = smpl22.FACE_JOINTS
-        first = scaled[0]
-        across = (first[r_hip] - first[l_hip]) + (first[r_shoulder] - first[l_shoulder])
-        forward = np.cross([0.0, 1.0, 0.0], across)
-        forward /= max(float(np.linalg.norm(forward)), 1e-9)
-        yaw = quat.qbetween(forward, np.array([0.0, 0.0, 1.0]))
-        return cls(float(root_scale), floor_y, origin_xz, yaw)
-
-    def to_world(self, canonical_m: np.ndarray) -> np.ndarray:
-        """Canonical joints ``(T, 22, 3)`` -> the clip's world frame (float32)."""
-        world = quat.qrot(quat.qinv(self.yaw), np.asarray(canonical_m, dtype=np.float64))
-        world[..., 0] += self.origin_xz[0]
-        world[..., 2] += self.origin_xz[1]
-        world[..., 1] += self.floor_y
-        world -= world[:, :1] * ((self.root_scale - 1.0) / self.root_scale)
-        return world.astype(np.float32)
 
 
 # ----------------------------------------------------------------------------------------------------------------

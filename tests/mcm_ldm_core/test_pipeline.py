@@ -23,10 +23,9 @@ from mcm_ldm_core.model_files import (
     ModelNotFoundError,
     save_style_presets,
 )
-from mcm_ldm_core.motion import RIC_POSITIONS, Normalizer, canonicalize, features_from_joints
+from mcm_ldm_core.motion import RIC_POSITIONS, Normalizer, Placement, canonicalize, features_from_joints
 from mcm_ldm_core.pipeline import (
     MIN_CONTENT_FRAMES,
-    Placement,
     StyleTransferSession,
     blend_weights,
     blend_windows,
