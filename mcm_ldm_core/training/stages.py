@@ -55,7 +55,7 @@ CONTACT_LOSS_WEIGHT = 2.0
 SUPCON_TEMPERATURE = 0.1
 CLIPS_PER_STYLE = 8  # style batches: about batch_size / this many styles
 ADVERSARY_WEIGHT = 0.3  # gradient-reversal strength of the content adversary
-SPREAD_WEIGHT = 1.0  # weight of the within-style spread (content-invariance) term
+SPREAD_WEIGHT = 3.0  # weight of the within-style spread (content-invariance) term
 KNN_K = 5
 STYLE_VAL_BATCHES = 4
 
@@ -245,7 +245,7 @@ class StyleStage(Stage):
         self.val_batches = []
         for _ in range(STYLE_VAL_BATCHES):
             clips = val.style_batch_clips(rng, self.batch_size, CLIPS_PER_STYLE)
-            self.val_batches.append((val.random_windows(clips, rng), val.style_ids[clips]))
+            self.val_batches.append((val.random_windows(clips, rng), val.style_ids[clips], val.content_ids[clips]))
         self.train_tiles, self.val_tiles = _all_tiles(train), _all_tiles(val)
 
     @property
@@ -256,19 +256,27 @@ class StyleStage(Stage):
     def exported(self) -> nn.Module:
         return self.encoder
 
-    def loss(self, rng: np.random.Generator, generator: torch.Generator) -> tuple[Tensor, dict[str, float]]:
-        clips = self.train.style_batch_clips(rng, self.batch_size, CLIPS_PER_STYLE)
-        emb = self.encoder(_tensor(self.train.random_windows(clips, rng), self.device))
-        styles = torch.from_numpy(self.train.style_ids[clips]).to(self.device)
-        contents = torch.from_numpy(self.train.content_ids[clips]).to(self.device)
+    def _objective(self, windows: np.ndarray, style_ids: np.ndarray, content_ids: np.ndarray
+                   ) -> tuple[Tensor, Tensor, dict[str, float]]:  # fmt: skip
+        """The style extractor's own loss (SupCon across contents + within-style spread) and the adversary's."""
+        emb = self.encoder(_tensor(windows, self.device))
+        styles = torch.from_numpy(style_ids).to(self.device)
+        contents = torch.from_numpy(content_ids).to(self.device)
         # Same (content, style) pairs are neutral: positives must share the style across different contents.
         same_pair = (styles[:, None] == styles[None, :]) & (contents[:, None] == contents[None, :])
         supcon = supervised_contrastive_loss(emb, styles, SUPCON_TEMPERATURE, neutral=same_pair)
         spread = style_spread(emb, styles)
         adversary = F.cross_entropy(self.adversary(emb), contents)
-        total = supcon + SPREAD_WEIGHT * spread + adversary
-        return total, {"supcon": float(supcon.detach()), "spread": float(spread.detach()),
-                       "adversary_ce": float(adversary.detach())}  # fmt: skip
+        parts = {"supcon": float(supcon.detach()), "spread": float(spread.detach()),
+                 "adversary_ce": float(adversary.detach())}  # fmt: skip
+        return supcon + SPREAD_WEIGHT * spread, adversary, parts
+
+    def loss(self, rng: np.random.Generator, generator: torch.Generator) -> tuple[Tensor, dict[str, float]]:
+        clips = self.train.style_batch_clips(rng, self.batch_size, CLIPS_PER_STYLE)
+        windows = self.train.random_windows(clips, rng)
+        objective, adversary, parts = self._objective(windows, self.train.style_ids[clips],
+                                                      self.train.content_ids[clips])  # fmt: skip
+        return objective + adversary, parts
 
     def clip_embeddings(self, tiles: tuple[np.ndarray, np.ndarray], num_clips: int) -> np.ndarray:
         """Clip embeddings (clips, E): mean of each clip's window embeddings, renormalised."""
@@ -280,9 +288,8 @@ class StyleStage(Stage):
         return (sums / np.linalg.norm(sums, axis=1, keepdims=True)).astype(np.float32)
 
     def validate(self) -> Validation:
-        losses = [float(supervised_contrastive_loss(self.encoder(_tensor(w, self.device)),
-                                                    torch.from_numpy(s).to(self.device), SUPCON_TEMPERATURE))
-                  for w, s in self.val_batches]  # fmt: skip
+        # The model is selected on its own objective (not the adversary's, which it is meant to defeat).
+        losses = [float(self._objective(*batch)[0]) for batch in self.val_batches]
         base = self.clip_embeddings(self.train_tiles, len(self.train))
         same = self.val is self.train  # no validation clips: leave-one-out on the training clips
         query = base if same else self.clip_embeddings(self.val_tiles, len(self.val))
