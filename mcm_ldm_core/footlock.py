@@ -221,4 +221,7 @@ def lock_feet(joints_m: np.ndarray, contacts: np.ndarray | None = None, *, fps: 
                                    wanted_toe - new_ankle, foot))  # fmt: skip
         out[:, knee], out[:, ankle] = new_knee, new_ankle
         out[:, toe] = new_ankle + foot_length * direction
+        # Turning the foot about the solved ankle must not push the toe through the floor (y = 0), nor lower than
+        # it already was.
+        out[:, toe, 1] = np.maximum(out[:, toe, 1], np.minimum(joints[:, toe, 1], 0.0))
     return out.astype(np.float32)

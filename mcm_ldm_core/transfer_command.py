@@ -89,23 +89,26 @@ def _save_npy_atomically(path: Path, array: np.ndarray) -> None:
         raise
 
 
-def write_result(path: Path, result: TransferResult, content: ContentClip) -> None:
-    """Write ``result`` as ``path``'s kind (see the module docstring), atomically."""
+def write_result(path: Path, result: TransferResult, content: ContentClip) -> tuple[int, float]:
+    """Write ``result`` as ``path``'s kind (see the module docstring), atomically; returns (frames, fps) written."""
     kind = output_kind(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     if kind == "features":
         _save_npy_atomically(path, result.features.astype(np.float32))
-    elif kind == "joints":
+        return len(result.features), FPS
+    if kind == "joints":
         _save_npy_atomically(path, result.joints.astype(np.float32))
-    elif content.bvh is not None:
+        return len(result.joints), FPS
+    if content.bvh is not None:
         assert content.units_to_m is not None
         try:
             clip = smpl22_to_bvh(result.joints, content.bvh, units_to_m=content.units_to_m, fps=FPS)
         except (MappingError, RetargetError) as error:
             raise CommandError(f"cannot write {path} on the content's skeleton: {error}") from None
-        write_bvh(path, clip)
     else:
-        write_bvh(path, smpl22_clip(result.joints, fps=FPS))
+        clip = smpl22_clip(result.joints, fps=FPS)
+    write_bvh(path, clip)
+    return clip.num_frames, clip.fps
 
 
 def _progress_printer(label: str) -> Callable[[int, int], None]:
@@ -204,8 +207,8 @@ def run_transfer(args: argparse.Namespace) -> int:
                              foot_lock=not args.no_foot_lock, progress=_progress_printer("transfer"))  # fmt: skip
     except ValueError as error:
         raise CommandError(str(error)) from None
-    write_result(args.output, result, content)
-    print(f"wrote {args.output} ({len(result.joints)} frames at {FPS} fps, {result.seconds['total']:.1f} s)")
+    frames, fps = write_result(args.output, result, content)
+    print(f"wrote {args.output} ({frames} frames at {fps:g} fps) in {result.seconds['total']:.1f} s")
     return 0
 
 

@@ -10,6 +10,8 @@ import numpy as np
 import pytest
 
 from mcm_ldm_core.cli import EXIT_USER_ERROR, main
+from mcm_ldm_core.model_files import DEFAULT_MODEL_DIR, ModelFolder
+from retarget.bvh import read_bvh
 from tests.data_helpers import REFERENCE_DIR
 
 REPO_ROOT = Path(__file__).resolve().parents[2]
@@ -48,11 +50,17 @@ def test_core_imports_without_torch_or_bpy() -> None:
     assert subprocess.run([sys.executable, "-c", code], cwd=REPO_ROOT, timeout=60).returncode == 0
 
 
-def test_demo_without_a_model_says_so_and_exits_2() -> None:
-    result = run_cli("demo")
-    assert result.returncode == EXIT_USER_ERROR
-    assert "no trained model" in result.stderr and "Traceback" not in result.stderr
-    assert len(result.stderr.strip().splitlines()) == 1
+def test_the_readme_main_job_runs_on_the_bundled_model(tmp_path: Path) -> None:
+    """`mcm-ldm demo` on a fresh install: the shipped model stylizes the built-in walk with every preset."""
+    out = tmp_path / "demo"
+    result = run_cli("demo", "--out", str(out), "--steps", "4")
+    assert result.returncode == 0, result.stderr
+    presets = ModelFolder.load(DEFAULT_MODEL_DIR).style_presets
+    assert {"elderly", "exhausted", "proud", "feminine"} <= set(presets)
+    for name in presets:
+        clip = read_bvh(out / f"{name}.bvh")
+        assert clip.num_frames > 40 and np.all(np.isfinite(clip.motion))
+    assert (out / "preview.gif").stat().st_size > 10_000
 
 
 def test_preview_of_bvh_and_feature_files(bandai_clips, tmp_path: Path) -> None:
