@@ -13,31 +13,9 @@ from mcm_ldm_core.cli import EXIT_USER_ERROR, main
 from mcm_ldm_core.model_files import DEFAULT_MODEL_DIR, ModelFolder
 from retarget.bvh import read_bvh
 from tests.data_helpers import REFERENCE_DIR
+from tests.mcm_ldm_core.test_transfer_command import UNMAPPABLE_BVH
 
 REPO_ROOT = Path(__file__).resolve().parents[2]
-
-
-TWO_BONE_BVH = """HIERARCHY
-ROOT Hips
-{
-  OFFSET 0 0 0
-  CHANNELS 6 Xposition Yposition Zposition Zrotation Xrotation Yrotation
-  JOINT Spine
-  {
-    OFFSET 0 10 0
-    CHANNELS 3 Zrotation Xrotation Yrotation
-    End Site
-    {
-      OFFSET 0 10 0
-    }
-  }
-}
-MOTION
-Frames: 2
-Frame Time: 0.033333
-0 90 0 0 0 0 0 0 0
-0 90 0 0 0 0 0 0 0
-"""
 
 
 def run_cli(*args: str) -> subprocess.CompletedProcess:
@@ -82,7 +60,7 @@ def test_preview_of_bvh_and_feature_files(bandai_clips, tmp_path: Path) -> None:
         ("HIERARCHY\nROOT Hips\n{\n", "bad.bvh:3: unexpected end of file"),  # truncated
         ("not a motion file at all", "bad.bvh:1: not a bvh file"),
         (None, "no such file"),
-        (TWO_BONE_BVH, "cannot map this rig to smpl-22: no bone found for left_hip"),
+        (UNMAPPABLE_BVH, "cannot map this rig to smpl-22: no bone found for pelvis, left_hip"),
     ],
 )
 def test_preview_bad_inputs_give_one_line_and_no_output(tmp_path: Path, content: str | None, reason: str) -> None:
