@@ -23,6 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from .config import ConfigError, ModelConfig, model_config_from_dict
+from .files import write_atomically
 from .motion import Normalizer
 
 MODELS_DIR = Path(__file__).resolve().parent / "models"
@@ -154,14 +155,12 @@ def pack_model_folder(source: str | Path, target: str | Path, *, half: bool = Tr
     written = []
     for name in MODEL_FOLDER_FILES:
         out = target / name
-        tmp = out.with_name(f".{name}.tmp")
         if name in WEIGHT_FILES:
             tensors = load_file(str(source / name))
             if half:
                 tensors = {k: v.astype(np.float16) if v.dtype == np.float32 else v for k, v in tensors.items()}
-            save_file(tensors, str(tmp))
+            write_atomically(out, lambda tmp, tensors=tensors: save_file(tensors, str(tmp)))
         else:
-            tmp.write_bytes((source / name).read_bytes())
-        tmp.replace(out)
+            write_atomically(out, lambda tmp, name=name: tmp.write_bytes((source / name).read_bytes()))
         written.append(out)
     return written

@@ -21,8 +21,6 @@ install them with ``pip install 'mcm-ldm[preview]'``.
 from __future__ import annotations
 
 import math
-import os
-import tempfile
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from functools import lru_cache
@@ -32,6 +30,8 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from retarget.smpl22 import JOINT_NAMES, LEFT_FOOT_JOINTS, NUM_JOINTS, PARENTS, RIGHT_FOOT_JOINTS
+
+from .files import write_atomically
 
 if TYPE_CHECKING:  # pragma: no cover
     from PIL import Image as PILImage
@@ -655,12 +655,6 @@ def _write_mp4(frames: Iterator, tmp: Path, fps: float, size: tuple[int, int]) -
         writer.close()
 
 
-def _umask() -> int:
-    mask = os.umask(0o022)
-    os.umask(mask)
-    return mask
-
-
 def render_preview(
     clips: Sequence[PreviewClip],
     out_path: str | Path,
@@ -700,22 +694,15 @@ def render_preview(
 
         frames = tqdm(frames, total=n_out, desc=f"preview {out_path.name}", unit="frame", leave=False)
 
-    out_path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp_name = tempfile.mkstemp(prefix=f".{out_path.stem}.", suffix=f".tmp{ext}", dir=out_path.parent)
-    os.close(fd)
-    tmp = Path(tmp_name)
-    try:
-        os.chmod(tmp, 0o666 & ~_umask())  # mkstemp makes it 0600; give it the usual mode
+    def write(tmp: Path) -> None:
         if ext == ".gif":
             _write_gif(frames, tmp, fps)
         else:
             _write_mp4(frames, tmp, fps, size)
-        os.replace(tmp, out_path)
-    except BaseException:
+
+    try:
+        write_atomically(out_path, write)
+    finally:
         if progress and hasattr(frames, "close"):
             frames.close()
-        tmp.unlink(missing_ok=True)
-        raise
-    if progress and hasattr(frames, "close"):
-        frames.close()
     return out_path

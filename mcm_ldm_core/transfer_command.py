@@ -9,9 +9,7 @@ content's world placement). Every file is written to a temporary file and rename
 from __future__ import annotations
 
 import argparse
-import os
 import sys
-import tempfile
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -24,6 +22,7 @@ from retarget.mapping import MappingError
 from retarget.retarget import RetargetError
 
 from .cli import CommandError
+from .files import write_atomically
 from .model_files import ModelFolder
 from .motion_io import FPS, MotionFileError, load_motion
 from .pipeline import MIN_CONTENT_FRAMES, StyleTransferSession, TransferResult, mix_weights, preset_embedding
@@ -79,14 +78,7 @@ def output_kind(path: Path) -> str:
 
 
 def _save_npy_atomically(path: Path, array: np.ndarray) -> None:
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            np.save(f, array)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    write_atomically(path, lambda tmp: np.save(tmp, array))
 
 
 def write_result(path: Path, result: TransferResult, content: ContentClip) -> tuple[int, float]:

@@ -20,10 +20,8 @@ import hashlib
 import io
 import json
 import math
-import os
 import random
 import subprocess
-import tempfile
 import time
 from abc import ABC, abstractmethod
 from collections.abc import Callable
@@ -37,6 +35,7 @@ from safetensors.torch import save_file
 from torch import nn
 
 from ..config import ModelConfig, TrainConfig, model_config_from_dict
+from ..files import write_atomically
 from ..model_files import CONFIG_FILE, STATS_FILE
 from ..motion import Normalizer
 from . import TrainingError
@@ -48,19 +47,6 @@ RUN_FILE = "run.json"
 # ---------------------------------------------------------------------------------------------------------------
 # Files
 # ---------------------------------------------------------------------------------------------------------------
-
-
-def write_atomically(path: Path, write: Callable[[Path], None]) -> None:
-    """Call ``write(tmp)`` on a temporary file beside ``path`` (same suffix), then rename it over ``path``."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}-", suffix=path.suffix, dir=path.parent)
-    os.close(fd)
-    try:
-        write(Path(tmp))
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
 
 
 def save_weights(module: nn.Module, path: Path) -> None:

@@ -35,12 +35,13 @@ from torch import Tensor, nn
 
 from ..config import ModelConfig
 from ..diffusion import scaled_linear_alphas_cumprod
+from ..files import write_atomically
 from ..motion import FEATURE_DIM, FOOT_CONTACTS, ROOT, ROOT_LINEAR_VELOCITY, ROOT_YAW_VELOCITY, Normalizer
 from ..model_files import STYLE_PRESETS_FILE, save_style_presets
 from ..motion import joints_from_features
 from ..networks import MCMLDM, MotionVAE, StyleEncoder, sample_latent
 from . import TrainingError
-from .loop import RunFolder, Stage, Validation, write_atomically
+from .loop import RunFolder, Stage, Validation
 from .windows import ClipWindows
 
 STAGES = ("vae", "style", "ldm")
