@@ -1,13 +1,25 @@
-"""MCM-LDM for Blender: the extension package, and the only code in this repository that imports bpy.
+"""MCM-LDM Style Transfer: the Blender extension, and the only code in this repository that imports bpy.
 
-The panel, operators, preferences and headless batch command arrive with the Blender issue; until then the
-extension registers nothing, so enabling it is harmless.
+A sidebar panel (3D Viewport, tab "Style Transfer"), the operators (``bpy.ops.mcm_ldm.transfer_style`` and the
+mapping tools), live guidance, and the headless ``mcm_ldm`` command line (``blender -b FILE -c mcm_ldm batch``).
+Inside Blender, ``mcm_ldm_core`` and ``retarget`` come from the wheel bundled with the extension. The modules are
+imported on registration, so that ``python -m addon.build`` runs without Blender.
 """
 
 
 def register() -> None:
     """Blender calls this when the extension is enabled."""
+    from . import batch, operators, panel, properties
+
+    for module in (properties, operators, panel, batch):
+        module.register()
 
 
 def unregister() -> None:
     """Blender calls this when the extension is disabled."""
+    from . import batch, engine, live, operators, panel, properties
+
+    for module in (batch, panel, operators, properties):
+        module.unregister()
+    live.forget()
+    engine.forget()

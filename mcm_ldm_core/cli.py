@@ -91,7 +91,9 @@ def _run_preview(args: argparse.Namespace) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from .export_command import add_export_parser  # these modules import CommandError from here
+    from .bench_command import add_bench_parser  # these modules import CommandError from here
+    from .evaluation.command import add_eval_parser
+    from .export_command import add_export_parser
     from .training.commands import add_train_parser
     from .transfer_command import add_demo_parser, add_transfer_parser
 
@@ -105,7 +107,9 @@ def build_parser() -> argparse.ArgumentParser:
     _add_data(subparsers)
     _add_preview(subparsers)
     add_train_parser(subparsers)
+    add_eval_parser(subparsers)
     add_export_parser(subparsers)
+    add_bench_parser(subparsers)
     return parser
 
 

@@ -68,6 +68,9 @@ class DenoiserConfig:
     content_tokens: int = 6  # latent tokens -> this many content tokens
     trajectory_layers: int = 2
     dropout: float = 0.1
+    # Ablation switches (both true in every shipped model):
+    style_remover: bool = True  # false: content tokens from the raw content latent (no InstanceNorm, no transformer)
+    trajectory_condition: bool = True  # false: no trajectory encoder; the MLP branches see the timestep only
 
 
 @dataclass
@@ -92,6 +95,8 @@ class TrainConfig:
     val_every_steps: int = 500
     checkpoint_minutes: float = 5.0
     warmup_steps: int = 200
+    # > 0: an exponential moving average of the weights (this decay per step) is what is validated and exported.
+    ema_decay: float = 0.0
 
 
 @dataclass

@@ -26,6 +26,16 @@ REST_HEIGHT_M = 0.01  # a run's frames this close to its lowest height rest on t
 ANKLE_HOLD_M = (0.01, 0.03)  # the heel is let go as soon as it lifts
 TOE_HOLD_M = (0.04, 0.06)  # the toe is held until it has left the floor (above the skate metric's 5 cm)
 EXTEND_MAX_STEP_M = 0.05  # a run grows over low neighbouring frames only where the joint moves less (1 m/s)
+# A predicted contact frame where the joint glides faster than this (to and from both neighbours; 2 m/s) is not
+# pinned: the generated foot is sliding through a step, and pinning it there would tear the leg.
+PIN_MAX_STEP_M = 0.1
+# A contact run whose joint drifts further than this horizontally is cut into pieces of at most this span, each
+# pinned on its own: a foot shuffling along the floor takes short steps instead of being dragged back a stride.
+PIN_MAX_SPAN_M = 0.2
+PIECE_GAP_FRAMES = 2  # frames between two pieces of a cut run, over which the foot moves on to its next pin
+# Where a pin is partly held (fading in or out, or letting go as the joint rises), its correction changes by at most
+# this per frame (0.6 m/s), so releasing a pin never makes the joint jump.
+CORRECTION_MAX_STEP_M = 0.03
 
 # (hip, knee, ankle, toe) of each leg, and the columns of that leg's (ankle, toe) in a (T, 4) contacts array
 # (order left ankle, left foot, right ankle, right foot, as HumanML3D's feature dims 259:263).
@@ -123,40 +133,89 @@ def _extend_run(points: np.ndarray, start: int, stop: int, limit: float) -> tupl
     return start, stop
 
 
+def split_by_span(points: np.ndarray, start: int, stop: int, max_span_m: float, gap: int) -> list[tuple[int, int]]:
+    """Cut the run ``[start, stop)`` of ``points (T, 3)`` into pieces whose frames all stay within ``max_span_m``
+    horizontally of the piece's first frame, ``gap`` frames apart (those frames belong to no piece)."""
+    pieces = []
+    while start < stop:
+        drift = np.linalg.norm(points[start:stop, [0, 2]] - points[start, [0, 2]], axis=-1)
+        beyond = np.flatnonzero(drift > max_span_m)
+        end = start + max(1, int(beyond[0])) if len(beyond) else stop
+        pieces.append((start, end))
+        start = end + gap
+    return pieces
+
+
 def pin_offsets(points: np.ndarray, contact: np.ndarray, hold: tuple[float, float],
                 blend_frames: int = BLEND_FRAMES) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
     """Corrections ``(T, 3)`` that pin one joint's track ``points (T, 3)`` over its contact runs, and the pin
     weights ``(T,)`` in 0..1.
 
-    Each contact run pins at the mean position of its *rest* frames (within ``REST_HEIGHT_M`` of the run's lowest
-    height). ``hold = (full, release)``: inside the run the correction is ``weight * (pin - position)`` with a weight
-    of 1 up to ``full`` metres above that lowest height, fading to 0 at ``release`` (a heel lifting off is let go; a
-    toe is held until it has left the floor); the run is extended over neighbouring frames below ``release`` that
-    move little. Beyond the run, the correction of its first/last frame fades linearly to 0 over ``blend_frames``
-    frames, so the joint is never pulled towards a pin it is still far from. Corrections of nearby runs add up.
+    Contact frames where the joint glides (moves more than ``PIN_MAX_STEP_M`` to and from its neighbours) are not
+    pinned. Each remaining run is extended over neighbouring frames below its release height that move little,
+    then cut where it drifts further than ``PIN_MAX_SPAN_M`` (:func:`split_by_span`, ``PIECE_GAP_FRAMES`` apart).
+    Each piece pins at the mean position of its *rest* frames (within ``REST_HEIGHT_M`` of its lowest height);
+    between two pieces the joint moves from one pin to the next at an even pace. ``hold = (full, release)``: inside
+    a piece the correction is ``weight * (pin - position)`` with a weight of 1 up to ``full`` metres above that
+    lowest height, fading to 0 at ``release`` (a heel lifting off is let go; a toe is held until it has left the
+    floor). Beyond a run, the correction of its first/last frame fades linearly to 0 over ``blend_frames`` frames;
+    corrections of nearby runs add up. Wherever the pin is not fully held, the correction's change per frame is
+    limited to ``CORRECTION_MAX_STEP_M`` (:func:`limit_rate`).
     """
     full, release = hold
     num_frames = len(points)
     offsets = np.zeros_like(points, dtype=np.float64)
     weights = np.zeros(num_frames)
-    for start, stop in contact_runs(contact):
-        lowest = points[start:stop, 1].min()
-        rest = points[start:stop, 1] <= lowest + REST_HEIGHT_M
-        pin = points[start:stop][rest].mean(axis=0)
-        start, stop = _extend_run(points, start, stop, lowest + release)
-        hold_weight = np.clip((release - (points[start:stop, 1] - lowest)) / (release - full), 0.0, 1.0)
-        inside = hold_weight[:, None] * (pin - points[start:stop])
-        offsets[start:stop] += inside
-        weights[start:stop] += hold_weight
-        for k in range(1, blend_frames + 1):
+    held = np.zeros(num_frames, dtype=bool)
+    step = np.linalg.norm(np.diff(points[:, [0, 2]], axis=0), axis=-1)  # (T-1,): frame t -> t+1
+    slowest_step = np.minimum(np.r_[step[:1], step], np.r_[step, step[-1:]]) if num_frames > 1 else np.zeros(1)
+    for start, stop in contact_runs(np.asarray(contact, dtype=bool) & (slowest_step <= PIN_MAX_STEP_M)):
+        start, stop = _extend_run(points, start, stop, points[start:stop, 1].min() + release)
+        pins, hold_weights = [], []
+        for a, b in split_by_span(points, start, stop, PIN_MAX_SPAN_M, PIECE_GAP_FRAMES):
+            lowest = points[a:b, 1].min()
+            pin = points[a:b][points[a:b, 1] <= lowest + REST_HEIGHT_M].mean(axis=0)
+            hold_weight = np.clip((release - (points[a:b, 1] - lowest)) / (release - full), 0.0, 1.0)
+            offsets[a:b] += hold_weight[:, None] * (pin - points[a:b])
+            weights[a:b] += hold_weight
+            held[a:b] |= hold_weight >= 1.0
+            if pins:  # the frames between the previous piece and this one: the foot moves on at an even pace
+                (prev_stop, prev_pin), prev_weight = pins[-1], hold_weights[-1]
+                gap = np.arange(prev_stop, a)
+                along = ((gap - prev_stop + 1) / (a - prev_stop + 1))[:, None]
+                gap_weight = min(prev_weight, hold_weight[0])
+                offsets[gap] += gap_weight * ((1.0 - along) * prev_pin + along * pin - points[gap])
+                weights[gap] += gap_weight
+                held[gap] |= gap_weight >= 1.0
+            pins.append((b, pin))
+            hold_weights.append(hold_weight[-1])
+        first, last = offsets[start].copy(), offsets[stop - 1].copy()
+        for k in range(1, blend_frames + 1):  # beyond the run: its end corrections fade out
             fade = 1.0 - k / (blend_frames + 1)
             if start - k >= 0:
-                offsets[start - k] += fade * inside[0]
-                weights[start - k] += fade * hold_weight[0]
+                offsets[start - k] += fade * first
+                weights[start - k] += fade * weights[start]
             if stop - 1 + k < num_frames:
-                offsets[stop - 1 + k] += fade * inside[-1]
-                weights[stop - 1 + k] += fade * hold_weight[-1]
-    return offsets, np.minimum(weights, 1.0)
+                offsets[stop - 1 + k] += fade * last
+                weights[stop - 1 + k] += fade * weights[stop - 1]
+    return limit_rate(offsets, held, CORRECTION_MAX_STEP_M), np.minimum(weights, 1.0)
+
+
+def limit_rate(offsets: np.ndarray, held: np.ndarray, max_step_m: float) -> np.ndarray:
+    """``offsets (T, 3)`` with the change between consecutive frames limited to ``max_step_m`` wherever ``held
+    (T,)`` is False (held frames keep their offsets): a forward pass limits how fast a correction is let go, a
+    backward pass how fast it builds up."""
+    out = np.array(offsets, dtype=np.float64)
+    order = list(range(1, len(out))), list(range(len(out) - 2, -1, -1))
+    for frames, neighbour in zip(order, (-1, 1)):
+        for t in frames:
+            if held[t]:
+                continue
+            change = out[t] - out[t + neighbour]
+            size = np.linalg.norm(change)
+            if size > max_step_m:
+                out[t] = out[t + neighbour] + change * (max_step_m / size)
+    return out
 
 
 def _unit(v: np.ndarray) -> np.ndarray:

@@ -250,23 +250,30 @@ class ContentEncoder(nn.Module):
     """The StyleRemover: InstanceNorm over the N latent tokens (per channel), transformer, linear map N -> C tokens.
 
     The instance norm removes each channel's mean and scale over the tokens (first-order style statistics); the
-    timestep embedding and a learned positional encoding are added before the transformer.
+    timestep embedding and a learned positional encoding are added before the transformer. With
+    ``cfg.style_remover`` false (the ablation) there is neither instance norm nor transformer: the raw content
+    latent is projected, positioned and mapped to C tokens.
     """
 
     def __init__(self, cfg: DenoiserConfig, latent_dim: int, latent_tokens: int):
         super().__init__()
+        self.style_remover = cfg.style_remover
         self.style_norm = nn.InstanceNorm1d(latent_dim, affine=False)
         self.input_proj = nn.Linear(latent_dim, cfg.d_model)
         self.pos_embed = learned_tokens(latent_tokens, cfg.d_model)
-        ff_dim = int(cfg.d_model * cfg.mlp_ratio)
-        self.transformer = Transformer(cfg.d_model, cfg.heads, ff_dim, cfg.content_layers, cfg.dropout)
+        if cfg.style_remover:
+            ff_dim = int(cfg.d_model * cfg.mlp_ratio)
+            self.transformer = Transformer(cfg.d_model, cfg.heads, ff_dim, cfg.content_layers, cfg.dropout)
         self.token_map = nn.Linear(latent_tokens, cfg.content_tokens)
 
     def forward(self, z_content: Tensor, t_emb: Tensor) -> Tensor:
         """Content latent (B, N, L), timestep embedding (B, D) -> content tokens (B, C, D)."""
-        z = self.style_norm(z_content.transpose(1, 2)).transpose(1, 2)  # (B, L, N) normalised over N -> (B, N, L)
+        z = z_content
+        if self.style_remover:
+            z = self.style_norm(z.transpose(1, 2)).transpose(1, 2)  # (B, L, N) normalised over N -> (B, N, L)
         x = self.input_proj(z) + t_emb.unsqueeze(1) + self.pos_embed  # (B, N, D)
-        x = self.transformer(x)  # (B, N, D)
+        if self.style_remover:
+            x = self.transformer(x)  # (B, N, D)
         return self.token_map(x.transpose(1, 2)).transpose(1, 2)  # (B, D, N) -> (B, D, C) -> (B, C, D)
 
 
@@ -398,13 +405,18 @@ class MCMLDM(nn.Module):
         super().__init__()
         tokens_per_window(cfg.window, cfg.vae.downsample, "vae")
         latent_dim, latent_tokens = cfg.vae.latent_dim, cfg.latent_tokens
+        self.d_model = cfg.denoiser.d_model
         self.t_embedder = TimestepEmbedder(cfg.denoiser.d_model)
         self.content_encoder = ContentEncoder(cfg.denoiser, latent_dim, latent_tokens)
-        self.trajectory_encoder = TrajectoryEncoder(cfg.denoiser, cfg.window)
+        with_trajectory = cfg.denoiser.trajectory_condition
+        self.trajectory_encoder = TrajectoryEncoder(cfg.denoiser, cfg.window) if with_trajectory else None
         self.denoiser = Denoiser(cfg.denoiser, latent_dim, latent_tokens, cfg.style.embed_dim)
 
     def encode_trajectory(self, trajectory: Tensor) -> Tensor:
-        """Normalised root dims 0..2 (B, W, 3) -> trajectory embedding (B, D); constant over the sampling steps."""
+        """Normalised root dims 0..2 (B, W, 3) -> trajectory embedding (B, D); constant over the sampling steps.
+        Without the trajectory condition (the ablation) the embedding is zeros: the blocks see the timestep alone."""
+        if self.trajectory_encoder is None:
+            return trajectory.new_zeros(trajectory.shape[0], self.d_model)
         return self.trajectory_encoder(trajectory)
 
     def predict_noise(self, z_t: Tensor, t: Tensor, z_content: Tensor, style: Tensor, trajectory_emb: Tensor) -> Tensor:

@@ -8,8 +8,9 @@ Any content length: the features are cut into windows of ``config.window`` rows 
 ``WINDOW_OVERLAP`` (a clip shorter than one window is padded by repeating its last row, then cropped). All windows
 are denoised together (one ``predict_noise`` call per step for every window and both halves of classifier-free
 guidance), decoded, and blended in feature space with linear cross-fades whose weights sum to one, so the blend is
-continuous. The global root path is then recovered by integrating the blended root velocities over the whole clip
-(``joints_from_features`` on the full sequence), so there are no seams in the trajectory either.
+continuous; the blend is then lightly smoothed over time (``DECODE_SMOOTHING_FRAMES``). The global root path is
+recovered by integrating the blended root velocities over the whole clip (``joints_from_features`` on the full
+sequence), so there are no seams in the trajectory either.
 
 Trajectory ``"keep"`` copies the content's root yaw velocity, root x/z velocity (dims 0..2, exactly the
 trajectory condition) and the root's local x/z velocity (dims 193, 195) into the output features before the joints
@@ -51,6 +52,10 @@ from .runtime.backend import Backend, load_backend
 MIN_CONTENT_FRAMES = 10  # 0.5 s at 20 fps: the shortest content clip accepted (joints; features: one row fewer)
 WINDOW_OVERLAP = 0.25  # share of a window overlapping its neighbour when a clip is cut into windows
 CONTACT_PROBABILITY = 0.5  # a decoded contact dim above this counts as a contact
+# Gaussian smoothing of the decoded features over time (standard deviation in frames at 20 fps). The VAE decodes
+# one latent token per 4 frames; on sampled latents the step between two tokens can show as a one-frame jump of a
+# hand or foot. Smoothing real clips this much moves their joints by 5.1 mm on average (the VAE's own error: 9 mm).
+DECODE_SMOOTHING_FRAMES = 1.25
 
 TRAJECTORY_DIMS = slice(ROOT_YAW_VELOCITY.start, ROOT_LINEAR_VELOCITY.stop)  # dims 0..2
 # Dims copied from the content with trajectory "keep": root yaw velocity, root x/z velocity, root local x/z velocity.
@@ -108,6 +113,18 @@ def blend_windows(windows: np.ndarray, starts: Sequence[int], num_rows: int) -> 
         total[start : start + window] += weights[:, None] * rows
         weight_sum[start : start + window] += weights[:, None]
     return (total / weight_sum)[:num_rows]
+
+
+def gaussian_smooth(rows: np.ndarray, sigma_frames: float) -> np.ndarray:
+    """Rows ``(R, F)`` smoothed along time by a Gaussian of ``sigma_frames`` (truncated at 3 sigma, ends padded by
+    repetition); ``sigma_frames <= 0`` returns them unchanged."""
+    if sigma_frames <= 0:
+        return rows
+    radius = int(np.ceil(3.0 * sigma_frames))
+    kernel = np.exp(-0.5 * (np.arange(-radius, radius + 1) / sigma_frames) ** 2)
+    kernel /= kernel.sum()
+    padded = np.concatenate([np.repeat(rows[:1], radius, axis=0), rows, np.repeat(rows[-1:], radius, axis=0)])
+    return sum(weight * padded[k : k + len(rows)] for k, weight in enumerate(kernel))
 
 
 # ----------------------------------------------------------------------------------------------------------------
@@ -210,9 +227,11 @@ class StyleTransferSession:
     """
 
     def __init__(self, model: ModelFolder | str | Path | None = None, backend: Backend | None = None, *,
-                 device: str = "auto"):  # fmt: skip
+                 device: str = "auto", backend_name: str = "auto", threads: int | None = None):  # fmt: skip
         self.model = _resolve_model(model)
-        self.backend = backend if backend is not None else load_backend(self.model, device)
+        if backend is None:
+            backend = load_backend(self.model, backend=backend_name, device=device, threads=threads)
+        self.backend = backend
         self._content: _ContentCondition | None = None
         self._style: np.ndarray | None = None
         self._encode_seconds = 0.0
@@ -331,7 +350,8 @@ class StyleTransferSession:
 
         begin = time.perf_counter()
         decoded = self.model.normalizer.denormalize(self.backend.decode_latent(z0.astype(np.float32)))
-        features = blend_windows(decoded, content.starts, len(content.features)).astype(np.float32)
+        features = blend_windows(decoded, content.starts, len(content.features))
+        features = gaussian_smooth(features, DECODE_SMOOTHING_FRAMES).astype(np.float32)
         if trajectory == "keep":
             features[:, KEEP_TRAJECTORY_DIMS] = content.features[:, KEEP_TRAJECTORY_DIMS]
         joints = joints_from_features(features, with_final_frame=True)
@@ -388,12 +408,15 @@ def transfer(
     style_weights: Sequence[float] | None = None,
     progress: Progress | None = None,
     device: str = "auto",
+    backend_name: str = "auto",
+    threads: int | None = None,
 ) -> TransferResult:
     """Stylize ``content`` with ``style`` in one call (see `StyleTransferSession` to re-run cheaply).
 
     ``model``: a `ModelFolder`, a model folder path or None (the shipped model); ``backend``: a `Backend` (default:
-    :func:`~mcm_ldm_core.runtime.load_backend` on ``device``). Same inputs and seed -> the same result.
+    :func:`~mcm_ldm_core.runtime.load_backend` with ``backend_name`` ("auto", "onnx" or "torch"), ``device`` and
+    ``threads``). Same inputs and seed -> the same result.
     """
-    session = StyleTransferSession(model, backend, device=device)
+    session = StyleTransferSession(model, backend, device=device, backend_name=backend_name, threads=threads)
     session.prepare(content, style, style_weights)
     return session.run(guidance, seed, steps, trajectory=trajectory, foot_lock=foot_lock, progress=progress)

@@ -26,7 +26,7 @@ from .files import write_atomically
 from .model_files import ModelFolder
 from .motion_io import FPS, MotionFileError, load_motion
 from .pipeline import MIN_CONTENT_FRAMES, StyleTransferSession, TransferResult, mix_weights, preset_embedding
-from .runtime.backend import DEVICES, BackendError, load_backend
+from .runtime.backend import BACKENDS, DEVICES, BackendError, load_backend
 from .smpl_bvh import smpl22_clip
 
 FEATURES_SUFFIX = "_263.npy"
@@ -117,11 +117,25 @@ def _load_model(model_dir: Path | None) -> ModelFolder:
     return ModelFolder.load(model_dir)  # ModelNotFoundError reaches cli.main, which prints it (exit code 2)
 
 
-def _open_session(model: ModelFolder, device: str) -> StyleTransferSession:
+def add_backend_arguments(parser: argparse.ArgumentParser) -> None:
+    """``--backend``, ``--device`` and ``--threads``: where the networks run."""
+    parser.add_argument("--backend", choices=BACKENDS, default="auto",
+                        help="auto (default: torch on a CUDA GPU, else ONNX on the CPU), onnx or torch")  # fmt: skip
+    parser.add_argument("--device", choices=DEVICES, default="auto", help="auto (default), cpu or cuda")
+    parser.add_argument("--threads", type=int, default=None, help="CPU threads (default: the runtime's choice)")
+
+
+def _open_session(model: ModelFolder, args: argparse.Namespace) -> StyleTransferSession:
+    """A session on the backend ``args`` ask for; prints the backend chosen once on stderr."""
+    if args.threads is not None and args.threads < 1:
+        raise CommandError(f"--threads must be at least 1, got {args.threads}")
     try:
-        return StyleTransferSession(model, load_backend(model, device))
+        backend = load_backend(model, backend=args.backend, device=args.device, threads=args.threads)
     except BackendError as error:
         raise CommandError(str(error)) from None
+    device = getattr(backend, "device", "cpu")
+    print(f"backend: {backend.name} on {device}", file=sys.stderr)
+    return StyleTransferSession(model, backend)
 
 
 # ---------------------------------------------------------------------------------------------------------------
@@ -149,7 +163,7 @@ def add_transfer_parser(subparsers: argparse._SubParsersAction) -> None:
     transfer.add_argument("--trajectory", choices=("keep", "model"), default="keep",
                           help="keep the content's root path (default) or use the model's")  # fmt: skip
     transfer.add_argument("--no-foot-lock", action="store_true", help="do not pin the feet during contacts")
-    transfer.add_argument("--device", choices=DEVICES, default="auto", help="auto (default), cpu or cuda")
+    add_backend_arguments(transfer)
     transfer.add_argument("--model", type=Path, default=None, help="model folder (default: the bundled model)")
     transfer.set_defaults(handler=run_transfer)
 
@@ -192,7 +206,7 @@ def run_transfer(args: argparse.Namespace) -> int:
         styles.append(style)
     styles += [embedding for _, embedding in presets]
 
-    session = _open_session(model, args.device)
+    session = _open_session(model, args)
     try:
         session.prepare(content.joints_m, styles, weights)
         result = session.run(args.guidance, args.seed, args.steps, trajectory=args.trajectory,
@@ -217,7 +231,7 @@ def add_demo_parser(subparsers: argparse._SubParsersAction) -> None:
     demo.add_argument("--steps", type=int, default=None, help="DDIM sampling steps (default: model's)")
     demo.add_argument("--guidance", type=float, default=None, help="classifier-free guidance (default: model's)")
     demo.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
-    demo.add_argument("--device", choices=DEVICES, default="auto", help="auto (default), cpu or cuda")
+    add_backend_arguments(demo)
     demo.set_defaults(handler=run_demo)
 
 
@@ -231,7 +245,7 @@ def run_demo(args: argparse.Namespace) -> int:
     if not model.style_presets:
         raise CommandError(f"the model at {model.path} has no style presets to demonstrate")
     content = load_content(args.content) if args.content is not None else ContentClip(demo_walk())
-    session = _open_session(model, args.device)
+    session = _open_session(model, args)
     try:
         session.set_content(content.joints_m)
     except ValueError as error:

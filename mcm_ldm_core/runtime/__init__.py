@@ -1,5 +1,5 @@
-"""Inference runtimes behind one numpy-in, numpy-out `Backend` protocol (torch now; onnxruntime later)."""
+"""Inference runtimes behind one numpy-in, numpy-out `Backend` protocol (onnxruntime or torch)."""
 
-from .backend import Backend, BackendError, load_backend
+from .backend import BACKENDS, Backend, BackendError, load_backend
 
-__all__ = ["Backend", "BackendError", "load_backend"]
+__all__ = ["BACKENDS", "Backend", "BackendError", "load_backend"]

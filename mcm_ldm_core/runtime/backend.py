@@ -1,4 +1,5 @@
-"""The `Backend` protocol: the five network calls the transfer pipeline needs, numpy in and numpy out.
+"""The `Backend` protocol (the five network calls the transfer pipeline needs, numpy in and numpy out) and
+`load_backend`, which picks torch or onnxruntime for a model folder.
 
 Shapes: B = batch, W = ``config.window`` feature rows, N = ``config.latent_tokens``, L = ``config.vae.latent_dim``,
 E = ``config.style.embed_dim``, D = the trajectory embedding width (backend-specific). Features are *normalised*
@@ -15,6 +16,7 @@ import numpy as np
 
 from ..model_files import ModelFolder
 
+BACKENDS = ("auto", "onnx", "torch")
 DEVICES = ("auto", "cpu", "cuda")
 
 
@@ -49,15 +51,52 @@ class Backend(Protocol):
         ...
 
 
-def load_backend(model: ModelFolder | str | Path | None = None, device: str = "auto") -> Backend:
+def _torch_sees_cuda() -> bool:
+    """Whether torch imports here and sees a CUDA GPU (False without torch)."""
+    try:
+        import torch
+    except (ImportError, OSError):  # OSError: a torch build whose CUDA libraries are missing
+        return False
+    return bool(torch.cuda.is_available())
+
+
+def load_backend(model: ModelFolder | str | Path | None = None, backend: str = "auto", device: str = "auto",
+                 threads: int | None = None) -> Backend:  # fmt: skip
     """The backend for ``model`` (a `ModelFolder`, a model folder path, or None for the shipped model).
 
-    ``device``: ``"auto"`` (CUDA when available, else CPU), ``"cpu"`` or ``"cuda"``. Only the torch backend exists
-    for now. Raises `ModelNotFoundError` for a missing or broken model, `BackendError` when it cannot run here.
+    ``backend``: ``"onnx"`` (onnxruntime, CPU only), ``"torch"``, or ``"auto"``: torch on CUDA when torch imports
+    and sees a GPU, else ONNX on the CPU when the model folder has ONNX graphs, else torch on the CPU.
+    ``device``: ``"auto"``, ``"cpu"`` or ``"cuda"`` (``"cuda"`` means torch). ``threads``: CPU threads (onnxruntime
+    intra-op threads, or torch's thread count); None keeps the runtime's default.
+    Raises `ModelNotFoundError` for a missing or broken model, `BackendError` when it cannot run here.
     """
+    if backend not in BACKENDS:
+        raise BackendError(f"unknown backend {backend!r} (use {', '.join(BACKENDS)})")
     if device not in DEVICES:
         raise BackendError(f"unknown device {device!r} (use {', '.join(DEVICES)})")
+    if threads is not None and threads < 1:
+        raise BackendError(f"threads must be at least 1, got {threads}")
     folder = model if isinstance(model, ModelFolder) else ModelFolder.load(model)
-    from .torch_backend import TorchBackend
+    if backend == "onnx" and device == "cuda":
+        raise BackendError("the ONNX backend runs on the CPU only; use --backend torch for --device cuda")
+    if backend == "auto":
+        from .onnx_backend import has_onnx_files
 
-    return TorchBackend(folder, device=device)
+        if device != "cpu" and _torch_sees_cuda():
+            backend, device = "torch", "cuda"
+        elif device == "cuda":
+            raise BackendError("--device cuda was asked for, but torch is not installed or sees no CUDA GPU here")
+        elif has_onnx_files(folder):
+            backend = "onnx"
+        else:
+            backend, device = "torch", "cpu"
+    if backend == "onnx":
+        from .onnx_backend import OnnxBackend
+
+        return OnnxBackend(folder, threads=threads)
+    try:
+        from .torch_backend import TorchBackend
+    except BackendError as error:
+        hint = "" if backend == "torch" else " (and this model folder has no ONNX graphs: run `mcm-ldm export onnx`)"
+        raise BackendError(f"{error}{hint}") from None
+    return TorchBackend(folder, device=device, threads=threads)

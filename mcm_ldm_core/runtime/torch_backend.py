@@ -53,8 +53,12 @@ class TorchBackend:
 
     name = "torch"
 
-    def __init__(self, model: ModelFolder | str | Path, device: str = "cpu"):
+    def __init__(self, model: ModelFolder | str | Path, device: str = "cpu", threads: int | None = None):
+        """``threads``: torch's CPU thread count (process-wide, ``torch.set_num_threads``); None keeps it."""
         from ..networks import MCMLDM, MotionVAE, StyleEncoder
+
+        if threads is not None:
+            torch.set_num_threads(threads)
 
         folder = model if isinstance(model, ModelFolder) else ModelFolder.load(model)
         cfg = folder.config

@@ -1,7 +1,11 @@
-"""``mcm-ldm train vae|style|ldm``: train one stage into a run folder (torch is imported only when it runs).
+"""``mcm-ldm train vae|style|ldm|classifier|baseline``: train one stage into a run folder (torch is imported only
+when it runs).
 
-Train the stages in order into the same ``--out``: ``vae``, ``style`` (independent of the VAE), then ``ldm``
-(needs both). ``--tiny`` trains the ``tiny`` configuration on the first ``TINY_CLIPS`` training clips (seconds).
+Train the model's stages in order into the same ``--out``: ``vae``, ``style`` (independent of the VAE), then
+``ldm`` (needs both). ``--tiny`` trains the ``tiny`` configuration on the first ``TINY_CLIPS`` training clips
+(seconds). The evaluation stages ``classifier`` and ``baseline`` (docs/evaluation.md) train into their own run
+folder with the ``eval`` configuration; the classifiers see only the clips of the configured part (its labels are
+their classes); ``--tiny`` keeps the given configuration and the first ``TINY_CLIPS`` training clips.
 """
 
 from __future__ import annotations
@@ -14,7 +18,8 @@ from typing import Any
 
 from . import TrainingError
 
-STAGE_NAMES = ("vae", "style", "ldm")
+STAGE_NAMES = ("vae", "style", "ldm", "classifier", "baseline")
+EVAL_STAGE_NAMES = ("classifier", "baseline")  # trained with an evaluation configuration
 DEVICES = ("auto", "cpu", "cuda")
 TINY_CLIPS = 24  # the first training clips: on the Bandai Namco data, two part-1 contents in all their styles
 TINY_CONFIG = "tiny"
@@ -23,12 +28,15 @@ TINY_CONFIG = "tiny"
 def add_train_parser(subparsers: argparse._SubParsersAction) -> None:
     """Register ``train`` (handler: :func:`run_train`)."""
     train = subparsers.add_parser(
-        "train", help="train one stage of the model (vae, style, then ldm) into a run folder",
+        "train", help="train one stage of the model (vae, style, then ldm) or of the evaluation (classifier, baseline)",
         description="Train one stage into a run folder (a model folder plus checkpoints and logs). "
-                    "Order: vae, style, ldm (the ldm stage needs the other two in the same --out).",
+                    "Order: vae, style, ldm (the ldm stage needs the other two in the same --out). "
+                    "classifier and baseline train the evaluation networks (configuration: eval).",
     )  # fmt: skip
     train.add_argument("stage", choices=STAGE_NAMES, help="the stage to train")
-    train.add_argument("--config", default="default", help="configuration name (default, paper, tiny) or .toml file")
+    train.add_argument("--config", default=None,
+                       help="configuration name (default, paper, tiny; eval for classifier/baseline) or .toml file "
+                            "(default: default, or eval for the evaluation stages)")  # fmt: skip
     train.add_argument("--data", type=Path, default=None, help="built data set folder (default: the user cache)")
     train.add_argument("--out", type=Path, required=True, help="run folder, e.g. runs/NAME")
     train.add_argument("--resume", action="store_true", help="continue the stage from its checkpoint in --out")
@@ -70,7 +78,7 @@ def train(
     stage: str,
     *,
     out: Path,
-    config: str | Path = "default",
+    config: str | Path | None = None,
     data: Path | None = None,
     resume: bool = False,
     seed: int = 0,
@@ -84,18 +92,25 @@ def train(
     """Train one stage into the run folder ``out``; returns its run.json entry."""
     from ..config import load_config
     from ..data import Dataset, default_dataset_dir
+    from ..evaluation.config import load_eval_config
     from .loop import RunFolder, RunInfo, seed_everything, train_stage
     from .stages import build_stage, check_inputs
     from .windows import ClipWindows, Labels, group_key
 
     if stage not in STAGE_NAMES:
         raise TrainingError(f"unknown stage {stage!r}; known: {', '.join(STAGE_NAMES)}")
-    cfg = load_config(TINY_CONFIG if tiny else config)
+    if stage in EVAL_STAGE_NAMES:
+        cfg = load_eval_config(config or "eval")
+    else:
+        cfg = load_config(TINY_CONFIG if tiny else config or "default")
     run = RunFolder(Path(out))
     check_inputs(stage, run)
     dataset_dir = Path(data) if data is not None else default_dataset_dir()
     dataset = Dataset.load(dataset_dir)
     train_clips, val_clips = dataset.split("train"), dataset.split("val")
+    if stage == "classifier" and cfg.classifier.part:
+        part = cfg.classifier.part
+        train_clips, val_clips = [c for c in train_clips if c.part == part], [c for c in val_clips if c.part == part]
     if tiny:
         train_clips = train_clips[:TINY_CLIPS]
         groups = {group_key(c) for c in train_clips}

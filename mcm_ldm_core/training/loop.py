@@ -4,6 +4,7 @@ weights, atomic checkpoints, exact resume, the step log and ``run.json``.
 A run folder is a model folder (``config.toml``, ``stats.npz``, ``<stage>.safetensors``) plus training state::
 
     <stage>.ckpt.pt      trainable modules + optimiser + scheduler + step + RNG states + elapsed time + best so far
+                         (+ the weight average)
     <stage>.log.jsonl    one line per step {"step", "loss", "lr", "elapsed_s", ...} and per validation
                          {"step", "val_loss", <figures>, "elapsed_s"}
     run.json             per stage: config, git commit, data fingerprint, seed, device, wall time, steps,
@@ -12,6 +13,8 @@ A run folder is a model folder (``config.toml``, ``stats.npz``, ``<stage>.safete
 ``<stage>.safetensors`` always holds the weights of the best validation loss so far. ``max_minutes`` and
 ``max_steps`` count the whole stage across resumes. The learning rate warms up linearly over ``warmup_steps``,
 then stays constant (runs are time-limited, so the total step count, which a cosine schedule needs, is unknown).
+With ``ema_decay > 0`` an exponential moving average of the exported module's weights is kept (and checkpointed);
+validation and ``<stage>.safetensors`` use the average. It may be switched on when resuming a run.
 """
 
 from __future__ import annotations
@@ -24,7 +27,8 @@ import random
 import subprocess
 import time
 from abc import ABC, abstractmethod
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -33,14 +37,20 @@ import numpy as np
 import torch
 from safetensors.torch import save_file
 from torch import nn
+from torch.optim.swa_utils import AveragedModel, get_ema_multi_avg_fn
 
-from ..config import ModelConfig, TrainConfig, model_config_from_dict
+from ..config import ModelConfig, TrainConfig, _build
+from ..evaluation.config import EvalConfig
 from ..files import write_atomically
 from ..model_files import CONFIG_FILE, STATS_FILE
 from ..motion import Normalizer
 from . import TrainingError
 
+RunConfig = ModelConfig | EvalConfig  # the model's stages train with a ModelConfig, the evaluation stages an EvalConfig
 GRAD_CLIP_NORM = 1.0  # global gradient-norm clip of every stage
+# Training settings a resumed run may change: its length, and switching on a weight average (it starts from the
+# resumed weights).
+RESUMABLE_CHANGES = ("max_minutes", "max_steps", "ema_decay")
 RUN_FILE = "run.json"
 
 
@@ -85,14 +95,14 @@ class RunFolder:
     def log(self, stage: str) -> Path:
         return self.path / f"{stage}.log.jsonl"
 
-    def prepare(self, cfg: ModelConfig, normalizer: Normalizer) -> None:
+    def prepare(self, cfg: RunConfig, normalizer: Normalizer) -> None:
         """Create the folder with ``config.toml`` and ``stats.npz``, or check that an existing one matches."""
         self.path.mkdir(parents=True, exist_ok=True)
         config_path, stats_path = self.path / CONFIG_FILE, self.path / STATS_FILE
         if config_path.exists():
             import tomllib
 
-            existing = model_config_from_dict(tomllib.loads(config_path.read_text()), str(config_path))
+            existing = _build(type(cfg), tomllib.loads(config_path.read_text()), str(config_path))
             if _config_dict(existing) != _config_dict(cfg):
                 raise TrainingError(f"{config_path} holds another configuration ({existing.name!r}) than this run "
                                     f"({cfg.name!r}); use another --out")  # fmt: skip
@@ -166,7 +176,7 @@ class Stage(ABC):
 class RunInfo:
     """What run.json records about a stage besides the loop's own figures."""
 
-    config: ModelConfig
+    config: RunConfig
     seed: int
     dataset_dir: Path
     clips: int  # training clips used
@@ -206,11 +216,25 @@ def _restore_rng_states(states: dict[str, Any], rng: np.random.Generator, genera
         torch.cuda.set_rng_state_all(states["cuda"])
 
 
-def _config_dict(cfg: ModelConfig) -> dict[str, Any]:
-    """The config without the run-length limits (those may change on resume)."""
+@contextmanager
+def _weights_of(module: nn.Module, average: AveragedModel | None) -> Iterator[None]:
+    """Run the block with ``average``'s weights in ``module`` (when there is an average), then put its own back."""
+    if average is None:
+        yield
+        return
+    own = {k: v.detach().clone() for k, v in module.state_dict().items()}
+    module.load_state_dict(average.module.state_dict())
+    try:
+        yield
+    finally:
+        module.load_state_dict(own)
+
+
+def _config_dict(cfg: RunConfig) -> dict[str, Any]:
+    """The config without the settings of its ``train_*`` tables that may change on resume."""
     data = cfg.to_dict()
-    for stage in ("train_vae", "train_style", "train_ldm"):
-        data[stage] = {k: v for k, v in data[stage].items() if k not in ("max_minutes", "max_steps")}
+    for stage in [key for key in data if key.startswith("train_")]:
+        data[stage] = {k: v for k, v in data[stage].items() if k not in RESUMABLE_CHANGES}
     return data
 
 
@@ -241,11 +265,13 @@ def train_stage(
 
     step, elapsed_before = 0, 0.0
     best: dict[str, Any] = {"val_loss": math.inf, "step": None, "figures": {}}
+    average_state = None
     if resume:
         if not ckpt_path.exists():
             raise TrainingError(f"nothing to resume: no {ckpt_path.name} in {run.path}")
         ckpt = torch.load(ckpt_path, map_location="cpu", weights_only=False)  # RNG states stay CPU tensors
-        if ckpt["config"] != _config_dict(info.config):
+        # Rebuilt through the config class: keys added since the checkpoint was written take their defaults.
+        if _config_dict(_build(type(info.config), ckpt["config"], str(ckpt_path))) != _config_dict(info.config):
             raise TrainingError(f"{ckpt_path} was trained with another configuration than this run's; "
                                 f"resume with the same --config (or use another --out)")  # fmt: skip
         if ckpt["data_fingerprint"] != fingerprint or ckpt["clips"] != info.clips:
@@ -254,6 +280,7 @@ def train_stage(
         optimizer.load_state_dict(ckpt["optimizer"])
         scheduler.load_state_dict(ckpt["scheduler"])
         _restore_rng_states(ckpt["rng"], rng, generator)
+        average_state = ckpt.get("average")  # None when the average is switched on with this resume
         step, elapsed_before, best, info.seed = ckpt["step"], ckpt["elapsed_s"], ckpt["best"], ckpt["seed"]
         _truncate_log(log_path, step)
         log(f"{name}: resuming at step {step} ({elapsed_before / 60:.1f} min done)")
@@ -262,6 +289,13 @@ def train_stage(
                             f"or use another --out")  # fmt: skip
     else:
         log_path.unlink(missing_ok=True)
+
+    average = None
+    if train_cfg.ema_decay > 0:
+        ema = get_ema_multi_avg_fn(train_cfg.ema_decay)
+        average = AveragedModel(stage.exported, multi_avg_fn=ema, use_buffers=True)
+        if average_state is not None:
+            average.load_state_dict(average_state)
 
     def elapsed() -> float:
         return elapsed_before + time.monotonic() - started
@@ -280,6 +314,7 @@ def train_stage(
             "optimizer": optimizer.state_dict(),
             "scheduler": scheduler.state_dict(),
             "rng": _rng_states(rng, generator),
+            "average": average.state_dict() if average is not None else None,
         }
         buffer = io.BytesIO()
         torch.save(ckpt, buffer)
@@ -287,15 +322,15 @@ def train_stage(
 
     def validate() -> Validation:
         stage.trainable.eval()
-        with torch.no_grad():
+        with torch.no_grad(), _weights_of(stage.exported, average):
             result = stage.validate()
+            if result.loss < best["val_loss"]:
+                best.update(val_loss=result.loss, step=step, figures=result.figures)
+                save_weights(stage.exported, run.weights(name))
         stage.trainable.train()
         record = {"step": step, "val_loss": result.loss, **result.figures, "elapsed_s": round(elapsed(), 2)}
         log_file.write(json.dumps(record) + "\n")
         log_file.flush()
-        if result.loss < best["val_loss"]:
-            best.update(val_loss=result.loss, step=step, figures=result.figures)
-            save_weights(stage.exported, run.weights(name))
         return result
 
     started = time.monotonic()
@@ -315,6 +350,8 @@ def train_stage(
             loss.backward()
             torch.nn.utils.clip_grad_norm_(params, GRAD_CLIP_NORM)
             optimizer.step()
+            if average is not None:
+                average.update_parameters(stage.exported)
             lr = optimizer.param_groups[0]["lr"]
             scheduler.step()
             step += 1

@@ -45,7 +45,8 @@ from .loop import RunFolder, Stage, Validation
 from .windows import ClipWindows
 
 STAGES = ("vae", "style", "ldm")
-STAGE_INPUTS = {"vae": (), "style": (), "ldm": ("vae", "style")}  # stages whose weights a stage needs
+EVAL_STAGES = ("classifier", "baseline")  # the evaluation networks (.eval_stages), trained with an EvalConfig
+STAGE_INPUTS = {"vae": (), "style": (), "ldm": ("vae", "style"), "classifier": (), "baseline": ()}  # needed weights
 VALIDATION_SEED = 20240601  # fixed windows / noise of every validation
 EVAL_BATCH = 256  # windows per forward pass in validation and embedding
 
@@ -434,14 +435,19 @@ def check_inputs(name: str, run: RunFolder) -> None:
                             f"{' and '.join(STAGE_INPUTS[name])} stage(s) into the same --out first")  # fmt: skip
 
 
-def build_stage(name: str, cfg: ModelConfig, train: ClipWindows, val: ClipWindows, normalizer: Normalizer,
+def build_stage(name: str, cfg: Any, train: ClipWindows, val: ClipWindows, normalizer: Normalizer,
                 run: RunFolder, device: torch.device) -> Stage:  # fmt: skip
-    """The named stage on ``device``, its modules freshly initialised (the loop loads checkpoints)."""
+    """The named stage on ``device``, its modules freshly initialised (the loop loads checkpoints); ``cfg`` is a
+    ModelConfig, or an EvalConfig for the :data:`EVAL_STAGES`."""
+    if name in EVAL_STAGES:
+        from .eval_stages import BaselineStage, ClassifierStage
+
+        return (ClassifierStage if name == "classifier" else BaselineStage)(cfg, train, val, device)
     if name == "vae":
         return VAEStage(cfg, train, val, normalizer, device)
     if name == "style":
         return StyleStage(cfg, train, val, device)
     if name == "ldm":
         return LDMStage(cfg, train, val, run, device)
-    raise ValueError(f"unknown stage {name!r}; known: {', '.join(STAGES)}")
+    raise ValueError(f"unknown stage {name!r}; known: {', '.join(STAGES + EVAL_STAGES)}")
 

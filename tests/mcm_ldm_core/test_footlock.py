@@ -13,6 +13,7 @@ from mcm_ldm_core.footlock import (
     contact_runs,
     detect_contacts,
     foot_skate_ratio,
+    limit_rate,
     lock_feet,
     pin_offsets,
     two_bone_ik,
@@ -76,21 +77,58 @@ def test_contact_runs_and_pins() -> None:
     contact = np.array([0, 1, 1, 1, 0, 0, 0, 0, 0, 0, 1, 1], dtype=bool)
     assert contact_runs(contact) == [(1, 4), (10, 12)]
     points = np.zeros((12, 3))
-    points[:, 0] = np.arange(12)  # sliding fast along x, on the floor only during the runs
+    points[:, 0] = np.arange(12) * 0.03  # sliding at 0.6 m/s along x, on the floor only during the runs
     points[:, 1] = [0.2, 0, 0, 0, 0.2, 0.2, 0.2, 0.2, 0.2, 0.2, 0, 0]
     offsets, weights = pin_offsets(points, contact, hold=(0.01, 0.03), blend_frames=2)
-    np.testing.assert_allclose((points + offsets)[1:4, 0], 2.0)  # pinned at the run's mean
-    np.testing.assert_allclose((points + offsets)[10:, 0], 10.5)
+    np.testing.assert_allclose((points + offsets)[1:4, 0], 0.06)  # pinned at the run's mean
+    np.testing.assert_allclose((points + offsets)[10:, 0], 0.315)
     np.testing.assert_allclose(weights[:8], [2 / 3, 1, 1, 1, 2 / 3, 1 / 3, 0, 0])
-    np.testing.assert_allclose(offsets[[0, 4, 5], 0], [2 / 3 * 1.0, 2 / 3 * -1.0, 1 / 3 * -1.0])  # edge offsets fade
+    np.testing.assert_allclose(offsets[[0, 4, 5], 0], [2 / 3 * 0.03, 2 / 3 * -0.03, 1 / 3 * -0.03])  # edges fade
     points[:, 1] = 0.0  # on the floor and slow: the run grows over its neighbours
-    points[:, 0] = np.arange(12) * 0.02
+    points[:, 0] = np.arange(12) * 0.015  # 0.3 m/s, 0.165 m in all: within one pin's span
     offsets, weights = pin_offsets(points, np.eye(12, dtype=bool)[5], (0.01, 0.03), 2)
     assert weights.min() == 1.0
-    np.testing.assert_allclose((points + offsets)[:, 0], 0.1)
+    np.testing.assert_allclose((points + offsets)[:, 0], 5.5 * 0.015)  # the mean of the grown run
     points[:, 1] = np.linspace(0.0, 0.05, 12)  # rising: let go between 1 and 3 cm above the lowest
     _, weights = pin_offsets(points, np.ones(12, dtype=bool), (0.01, 0.03), 2)
     np.testing.assert_allclose(weights, np.clip((0.03 - points[:, 1]) / 0.02, 0, 1))
+
+
+def test_gliding_contact_frames_are_not_pinned() -> None:
+    """A predicted contact whose joint glides through a step (0.15 m per frame = 3 m/s) is split, not dragged back."""
+    points = np.zeros((12, 3))
+    points[:, 0] = np.r_[np.zeros(4), 0.15 * np.arange(1, 5), np.full(4, 0.6)]
+    offsets, weights = pin_offsets(points, np.ones(12, dtype=bool), hold=(0.01, 0.03), blend_frames=2)
+    np.testing.assert_allclose((points + offsets)[:3, 0], 0.0, atol=1e-12)  # the first plant
+    np.testing.assert_allclose((points + offsets)[9:, 0], 0.6, atol=1e-12)  # the second plant
+    assert np.abs(offsets[:, 0]).max() <= 0.15  # never pulled back by a whole stride
+    assert max_jump((points + offsets)[:, None]) <= 0.15 + 1e-9  # no faster than the glide itself
+
+
+def test_a_run_drifting_along_the_floor_is_pinned_in_pieces() -> None:
+    """A foot shuffling forward at 0.9 m/s for 2 s while "in contact": pinned in pieces of at most 20 cm, stepping
+    from one pin to the next at an even pace over the frames between two pieces."""
+    points = np.zeros((40, 3))
+    points[:, 0] = np.arange(40) * 0.045
+    offsets, _ = pin_offsets(points, np.ones(40, dtype=bool), hold=(0.01, 0.03), blend_frames=2)
+    assert np.abs(offsets[:, 0]).max() <= 0.2
+    locked = points + offsets
+    still = np.abs(np.diff(locked[:, 0])) < 1e-9
+    assert still.mean() > 0.5  # planted most of the time
+    moves = np.diff(locked[:, 0])
+    assert moves.min() > -1e-9 and moves.max() <= 2 * 0.2 / 3  # forward only, two spans at most per 3 frames
+    assert len({round(m, 6) for m in moves[~still]}) == 1  # every step at the same even pace
+
+
+def test_limit_rate_leaves_held_frames_and_limits_the_rest() -> None:
+    offsets = np.zeros((10, 3))
+    offsets[:5, 2] = 0.5  # a pin let go at once after frame 4
+    held = np.arange(10) < 5
+    limited = limit_rate(offsets, held, 0.1)
+    np.testing.assert_allclose(limited[:5], offsets[:5])
+    np.testing.assert_allclose(limited[5:, 2], [0.4, 0.3, 0.2, 0.1, 0.0], atol=1e-12)
+    built_up = limit_rate(offsets[::-1], held[::-1], 0.1)  # and built up no faster
+    np.testing.assert_allclose(built_up[::-1], limited)
 
 
 def test_two_bone_ik_reaches_keeps_lengths_and_plane() -> None:

@@ -25,10 +25,12 @@ from mcm_ldm_core.model_files import (
 )
 from mcm_ldm_core.motion import RIC_POSITIONS, Normalizer, Placement, canonicalize, features_from_joints
 from mcm_ldm_core.pipeline import (
+    DECODE_SMOOTHING_FRAMES,
     MIN_CONTENT_FRAMES,
     StyleTransferSession,
     blend_weights,
     blend_windows,
+    gaussian_smooth,
     transfer,
     window_starts,
 )
@@ -117,6 +119,15 @@ def fake() -> tuple[ModelFolder, FakeBackend]:
 
 # ---------------------------------------------------------------------------------------------------------------
 # Windows and placement
+
+
+def test_gaussian_smooth_keeps_constants_and_ramps_and_spreads_a_step() -> None:
+    rows = np.column_stack([np.full(40, 2.0), np.arange(40.0), (np.arange(40) >= 20).astype(float)])
+    smoothed = gaussian_smooth(rows, 1.0)
+    np.testing.assert_allclose(smoothed[:, 0], 2.0)
+    np.testing.assert_allclose(smoothed[4:-4, 1], rows[4:-4, 1], atol=1e-9)  # symmetric kernel: ramps unchanged
+    assert 0.3 < np.abs(np.diff(smoothed[:, 2])).max() < 0.42  # a one-frame unit step, spread over a few frames
+    assert gaussian_smooth(rows, 0.0) is rows
 
 
 def test_windows_cover_the_clip_and_blend_weights_sum_to_one() -> None:
@@ -272,7 +283,9 @@ def test_trajectory_model_uses_the_decoded_root(fake) -> None:
     session.prepare(demo_walk(), "proud")
     keep = session.run(steps=2, trajectory="keep")
     own = session.run(steps=2, trajectory="model")
-    np.testing.assert_allclose(own.features[:, :3], keep.features[:, :3], atol=1e-4)  # the fake decodes the path
+    # The fake decodes the content's path; "model" keeps it as decoded (and smoothed), "keep" copies the content's.
+    smoothed_path = gaussian_smooth(keep.features[:, :3].astype(np.float64), DECODE_SMOOTHING_FRAMES)
+    np.testing.assert_allclose(own.features[:, :3], smoothed_path, atol=1e-4)
     with pytest.raises(ValueError, match="trajectory"):
         session.run(steps=2, trajectory="straight")  # type: ignore[arg-type]
 
@@ -332,7 +345,7 @@ def test_missing_or_broken_model_files_are_named(tiny_model: Path, tmp_path: Pat
     else:
         (folder / broken).write_bytes(b"\x00garbage\xff[")
     with pytest.raises(ModelNotFoundError, match=broken.replace(".", r"\.")):
-        load_backend(folder, "cpu")
+        load_backend(folder, device="cpu")
 
 
 def test_weights_of_another_configuration_are_refused(tiny_model: Path, tmp_path: Path) -> None:
@@ -345,13 +358,13 @@ def test_weights_of_another_configuration_are_refused(tiny_model: Path, tmp_path
     cfg = load_config("tiny")
     (folder / CONFIG_FILE).write_text(replace(cfg, denoiser=replace(cfg.denoiser, d_model=48)).to_toml())
     with pytest.raises(ModelNotFoundError, match="ldm.safetensors"):
-        load_backend(folder, "cpu")
+        load_backend(folder, device="cpu")
 
 
 def test_torch_backend_shapes(tiny_model: Path) -> None:
     from mcm_ldm_core.runtime import Backend, load_backend
 
-    backend = load_backend(tiny_model, "cpu")
+    backend = load_backend(tiny_model, device="cpu")
     assert isinstance(backend, Backend) and backend.name == "torch"
     cfg = ModelFolder.load(tiny_model).config
     feats = np.random.default_rng(0).normal(size=(3, cfg.window, 263)).astype(np.float32)
@@ -400,3 +413,18 @@ def test_tiny_model_minute_long_output_has_no_seams(tiny_model: Path) -> None:
     jumps = np.linalg.norm(np.diff(result.joints, axis=0), axis=-1).max(axis=1)  # (T-1,) largest joint move
     edges = sorted({s - 1 for s in starts[1:]} | {s + window - 1 for s in starts[:-1]})
     assert jumps[edges].mean() <= 1.1 * jumps.mean()
+
+
+# The largest frame-to-frame joint move (20 fps) in the built data set's 180 walk clips (train + val): 0.334 m.
+REAL_WALK_MAX_JUMP_M = 0.334
+
+
+@pytest.mark.parametrize("style", ["elderly", "normal"])
+def test_shipped_model_minute_of_walking_has_no_jumps(style: str) -> None:
+    """A minute of the built-in walk through the shipped model (foot lock on): no joint moves further in one frame
+    than any joint of a real walk does, and the root path is the content's."""
+    content = demo_walk(60.0)
+    result = transfer(content, style, steps=10, seed=0)
+    assert result.joints.shape == content.shape
+    np.testing.assert_allclose(result.joints[:, 0, [0, 2]], content[:, 0, [0, 2]], atol=5e-3)
+    assert max_jump(result.joints) <= REAL_WALK_MAX_JUMP_M

@@ -1,0 +1,314 @@
+"""One style transfer inside Blender, in three phases so that only the middle one may run in a worker thread.
+
+1. `read_job` (main thread): check the inputs, map the rigs, evaluate the content (and style) action on its
+   armature and turn it into SMPL-22 joints at 20 fps. Raises `TransferError` before anything in the scene changes.
+2. `compute` (any thread; numpy and the backend only): encode the conditions and denoise.
+3. `write_result` (main thread): retarget the result onto the content rig at the scene's frame rate and write a new
+   action (pose keys, foot-contact markers and properties), assigned to the content armature.
+"""
+
+from __future__ import annotations
+
+import fnmatch
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import bpy
+import numpy as np
+
+from mcm_ldm_core.model_files import ModelNotFoundError
+from mcm_ldm_core.pipeline import MIN_CONTENT_FRAMES, StyleTransferSession, TransferResult
+from mcm_ldm_core.runtime import BackendError
+from retarget.mapping import JointMap, MappingError
+from retarget.resample import resampled_times_s
+from retarget.retarget import SMPL_FPS, RetargetError, from_smpl22, to_smpl22
+
+from . import animdata, engine, mapping_store, rig_io
+
+RESULT_PROPERTY = "mcm_ldm_source"  # custom property marking the actions this add-on wrote (content and style)
+CONTACT_PROPERTIES = ("foot_contact_L", "foot_contact_R")
+CONTACT_MARKERS = (("L_down", "L_up"), ("R_down", "R_up"))
+STYLE_KINDS = ("ACTION", "PRESET", "MIX")
+
+Progress = Callable[[int, int], None]
+
+
+class TransferError(Exception):
+    """A transfer that cannot be done, with the one-line message shown to the user."""
+
+
+class Cancelled(Exception):
+    """The user cancelled a running transfer."""
+
+
+@dataclass
+class Request:
+    """What to transfer: names of Blender data and the sampling settings (all plain values, no Blender structs)."""
+
+    content_object: str
+    content_action: str
+    style_kind: str = "ACTION"  # ACTION | PRESET | MIX (the style action mixed with the preset)
+    style_object: str = ""
+    style_action: str = ""
+    style_preset: str = ""
+    mix_weight: float = 0.5  # MIX: the preset's share of the style
+    guidance: float = 2.5
+    steps: int = 50
+    seed: int = 0
+    trajectory: str = "keep"
+    foot_lock: bool = True
+    output_name: str = ""
+    backend: str = "auto"
+    threads: int | None = None
+    model_dir: str = ""
+
+
+@dataclass
+class Job:
+    """A checked request with everything read from the scene (numpy only, safe to hand to a worker thread)."""
+
+    request: Request
+    content_action: str  # the content action's name
+    output_name: str
+    content_rig: rig_io.ArmatureRig
+    content_map: JointMap
+    content: rig_io.SampledMotion
+    content_joints: np.ndarray  # (T20, 22, 3) metres, 20 fps
+    style: list[str | np.ndarray]  # preset names and/or SMPL-22 joints (T, 22, 3) at 20 fps
+    style_weights: list[float] | None
+    written_bones: list[str]  # the bones keyed in the result: the mapped ones and those the content animates
+    session: StyleTransferSession  # holds the cached conditions once `compute` has run
+
+
+def _armature(name: str, what: str) -> bpy.types.Object:
+    obj = bpy.data.objects.get(name) if name else None
+    if obj is None:
+        raise TransferError(f"no {what} armature: pick one (object {name!r} not found)" if name else
+                            f"no {what} armature: pick one")  # fmt: skip
+    if obj.type != "ARMATURE":
+        raise TransferError(f"{what} object {obj.name!r} is not an armature")
+    return obj
+
+
+def _action(obj: bpy.types.Object, name: str, what: str) -> bpy.types.Action:
+    if name:
+        action = bpy.data.actions.get(name)
+        if action is None:
+            raise TransferError(f"no action named {name!r}")
+        return action
+    action = obj.animation_data.action if obj.animation_data else None
+    if action is None:
+        raise TransferError(f"{what} armature {obj.name!r} has no action: pick one")
+    return action
+
+
+def owner(action: bpy.types.Action, fallback: bpy.types.Object) -> bpy.types.Object:
+    """The armature an action belongs to: ``fallback`` when it plays it, else another armature playing it, else
+    ``fallback`` when it has every bone the action animates, else an armature that has them, else ``fallback``."""
+    armatures = [fallback] + [obj for obj in bpy.data.objects if obj.type == "ARMATURE" and obj != fallback]
+    playing = [obj for obj in armatures if obj.animation_data and obj.animation_data.action == action]
+    bones = _animated_bones(action)
+    fitting = [obj for obj in armatures if bones <= set(obj.data.bones.keys())]
+    return (playing + fitting + [fallback])[0]
+
+
+def _animated_bones(action: bpy.types.Action) -> set[str]:
+    """Names of the bones ``action`` has F-curves for."""
+    paths = (fcurve.data_path for fcurve in animdata.fcurves(action))
+    return {path.split('"')[1] for path in paths if path.startswith("pose.bones[")}
+
+
+def _smpl_joints(
+    context: bpy.types.Context, obj: bpy.types.Object, action: bpy.types.Action, what: str
+) -> tuple[rig_io.ArmatureRig, JointMap, rig_io.SampledMotion, np.ndarray]:
+    """Map ``obj``, evaluate ``action`` on it, and convert to SMPL-22 joints (T, 22, 3) at 20 fps."""
+    rig = rig_io.armature_rig(obj, context.scene)
+    try:
+        joint_map = mapping_store.joint_map_for(obj, rig)
+    except MappingError as error:
+        missing = ", ".join(error.missing) if error.missing else str(error)
+        raise TransferError(f"cannot map the {what} rig {obj.name!r} to SMPL-22: no bone for {missing}") from None
+    start, end = animdata.frame_range(action)
+    fps = rig_io.scene_fps(context.scene)
+    frames_20 = len(resampled_times_s(end - start + 1, fps, SMPL_FPS))
+    if frames_20 < MIN_CONTENT_FRAMES:
+        raise TransferError(
+            f"the {what} action {action.name!r} is too short: {end - start + 1} frames at {fps:g} fps; at least "
+            f"{MIN_CONTENT_FRAMES / SMPL_FPS:g} s is needed"
+        )
+    motion = rig_io.sample_action(context, obj, action, rig)
+    try:
+        joints = to_smpl22(motion.positions, rig.rig, joint_map, fps=motion.fps)
+    except RetargetError as error:
+        raise TransferError(f"cannot retarget the {what} rig {obj.name!r}: {error}") from None
+    return rig, joint_map, motion, joints
+
+
+def style_label(request: Request) -> str:
+    """The style in words: the action's name, the preset's, or ``action+preset`` for a mix."""
+    return {"ACTION": request.style_action, "PRESET": request.style_preset}.get(
+        request.style_kind, f"{request.style_action}+{request.style_preset}"
+    )
+
+
+def output_name(request: Request, content_action: str) -> str:
+    return request.output_name or f"{content_action}__{style_label(request)}"
+
+
+def read_job(context: bpy.types.Context, request: Request) -> Job:
+    """Check ``request`` and read its motions from the scene (see the module doc); the scene is left as found."""
+    if request.style_kind not in STYLE_KINDS:
+        raise TransferError(f"unknown style source {request.style_kind!r} (use {', '.join(STYLE_KINDS)})")
+    content_obj = _armature(request.content_object, "content")
+    content_action = _action(content_obj, request.content_action, "content")
+    try:
+        session = engine.new_session(request.model_dir, request.backend, request.threads)
+    except (ModelNotFoundError, BackendError) as error:
+        raise TransferError(str(error)) from None
+    rig, joint_map, motion, joints = _smpl_joints(context, content_obj, content_action, "content")
+    style: list[str | np.ndarray] = []
+    if request.style_kind in ("PRESET", "MIX"):
+        if request.style_preset not in session.model.style_presets:
+            known = ", ".join(sorted(session.model.style_presets))
+            raise TransferError(f"unknown style preset {request.style_preset!r}; known presets: {known}")
+    if request.style_kind in ("ACTION", "MIX"):
+        if not request.style_action:
+            raise TransferError("no style action: pick one (or a style preset)")
+        style_action = _action(content_obj, request.style_action, "style")
+        style_obj = (
+            _armature(request.style_object, "style") if request.style_object else owner(style_action, content_obj)
+        )
+        style.append(_smpl_joints(context, style_obj, style_action, "style")[3])
+    if request.style_kind in ("PRESET", "MIX"):
+        style.append(request.style_preset)
+    weights = [1.0 - request.mix_weight, request.mix_weight] if request.style_kind == "MIX" else None
+    animated = _animated_bones(content_action)
+    written = [name for name in rig.bone_names if name in joint_map.bones.values() or name in animated]
+    return Job(
+        request=request,
+        content_action=content_action.name,
+        output_name=output_name(request, content_action.name),
+        content_rig=rig,
+        content_map=joint_map,
+        content=motion,
+        content_joints=joints,
+        style=style,
+        style_weights=weights,
+        written_bones=written,
+        session=session,
+    )
+
+
+def compute(job: Job, progress: Progress | None = None) -> TransferResult:
+    """Encode the conditions and denoise (no Blender access: safe in a worker thread)."""
+    session = job.session
+    request = job.request
+    try:
+        session.prepare(job.content_joints, job.style, job.style_weights)
+        return rerun(job, request.guidance, progress)
+    except ValueError as error:
+        raise TransferError(str(error)) from None
+
+
+def rerun(job: Job, guidance: float, progress: Progress | None = None) -> TransferResult:
+    """Denoise again from the cached conditions with another guidance (the live slider)."""
+    request = job.request
+    return job.session.run(guidance, request.seed, request.steps, trajectory=request.trajectory,
+                           foot_lock=request.foot_lock, progress=progress)  # fmt: skip
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# Writing
+
+
+def _channels(job: Job, result: TransferResult) -> list[rig_io.BoneChannels]:
+    content = job.content
+    rig = job.content_rig
+    rotations, translations = from_smpl22(
+        result.joints,
+        rig.rig,
+        job.content_map,
+        fps=SMPL_FPS,
+        out_fps=content.fps,
+        reference=(content.local_rotations, content.local_translations),
+        num_frames=len(content.frames),
+    )
+    basis_rotations, basis_locations = rig_io.pose_basis(rig, rotations, translations)
+    pelvis = job.content_map.bones["pelvis"]
+    obj = bpy.data.objects[rig.object_name]
+    return rig_io.bone_channels(obj, rig, basis_rotations, basis_locations, job.written_bones, {pelvis})
+
+
+def contacts_at_frames(job: Job, result: TransferResult) -> np.ndarray:
+    """(T, 2) bool left/right foot contact at each content frame (nearest 20 fps frame by time)."""
+    content = job.content
+    times_s = (content.frames - content.frames[0]) / content.fps
+    rows = np.clip(np.rint(times_s * SMPL_FPS).astype(int), 0, len(result.contacts) - 1)
+    contacts = result.contacts[rows]
+    return np.stack([contacts[:, 0] | contacts[:, 1], contacts[:, 2] | contacts[:, 3]], axis=1)
+
+
+def _write_contacts(action: bpy.types.Action, frames: np.ndarray, contacts: np.ndarray) -> None:
+    """Pose markers at contact onsets/releases and 0/1 keys (constant) of the contact properties."""
+    for side, (down, up) in enumerate(CONTACT_MARKERS):
+        state = contacts[:, side]
+        changes = np.flatnonzero(np.diff(state.astype(int))) + 1
+        onsets = ([0] if state[0] else []) + [k for k in changes if state[k]]
+        releases = [k for k in changes if not state[k]]
+        for name, indices in ((down, onsets), (up, releases)):
+            for k in indices:
+                marker = action.pose_markers.new(name)
+                marker.frame = int(frames[k])
+        prop = CONTACT_PROPERTIES[side]
+        keys = np.r_[0, changes].astype(int)
+        fcurve = next((fc for fc in animdata.fcurves(action) if fc.data_path == f'["{prop}"]'), None)
+        if fcurve is None:
+            fcurve = animdata.new_fcurve(action, f'["{prop}"]', 0, "Foot contacts")
+        animdata.set_keys(fcurve, frames[keys], state[keys].astype(float), interpolation="CONSTANT")
+
+
+def write_result(job: Job, result: TransferResult) -> bpy.types.Action:
+    """Write the result as a new action assigned to the content armature; on failure nothing is left behind."""
+    obj = bpy.data.objects[job.content_rig.object_name]
+    content_action = bpy.data.actions[job.content_action]
+    channels = _channels(job, result)
+    action = animdata.new_action(job.output_name, obj)
+    try:
+        frames = job.content.frames.astype(np.float64)
+        rig_io.write_channels(action, frames, channels)
+        written = {(c.rotation_path.rsplit(".", 1)[0]) for c in channels}
+        pelvis_location = rig_io.location_path(job.content_map.bones["pelvis"])
+        for fcurve in animdata.fcurves(content_action):
+            path = fcurve.data_path
+            rotation = path.rsplit(".", 1)[0] in written and ".rotation_" in path
+            if rotation or path == pelvis_location or path in (f'["{p}"]' for p in CONTACT_PROPERTIES):
+                continue
+            animdata.copy_fcurve(fcurve, action)
+        _write_contacts(action, job.content.frames, contacts_at_frames(job, result))
+        action[RESULT_PROPERTY] = f"{content_action.name} in the style of {style_label(job.request)}"
+        if content_action.use_frame_range:  # the content's manual range (copied channels may key beyond it)
+            action.use_frame_range = True
+            action.frame_start, action.frame_end = content_action.frame_start, content_action.frame_end
+        action.use_fake_user = True  # kept when saved, whatever plays it later
+        content_action.use_fake_user = True  # no longer played by the armature: keep it when the file is saved
+        for prop in CONTACT_PROPERTIES:  # the properties the contact curves animate
+            if prop not in obj.keys():
+                obj[prop] = 0
+        animdata.assign(obj, action)
+    except Exception:
+        bpy.data.actions.remove(action)
+        raise
+    return action
+
+
+def update_result(job: Job, result: TransferResult, action: bpy.types.Action) -> None:
+    """Replace the keys of a result action in place (live guidance): same channels, new values."""
+    rig_io.replace_channel_keys(action, job.content.frames.astype(np.float64), _channels(job, result))
+    for marker in list(action.pose_markers):
+        action.pose_markers.remove(marker)
+    _write_contacts(action, job.content.frames, contacts_at_frames(job, result))
+
+
+def matching_actions(pattern: str) -> list[str]:
+    """Names of the actions matching a shell pattern (``walk*``), sorted."""
+    return sorted(a.name for a in bpy.data.actions if fnmatch.fnmatchcase(a.name, pattern))

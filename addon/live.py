@@ -1,0 +1,83 @@
+"""Live guidance: after a transfer, a new guidance re-runs only the denoising from the cached conditions and
+replaces the keys of the result action in place. Slider moves are debounced with a timer (UI); `apply` does it
+at once (headless and tests, where timers never fire).
+
+Only names and numpy arrays are kept between calls (no Blender structs, which undo or a file load would free).
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+
+import bpy
+
+from . import job as transfer_job
+
+DEBOUNCE_S = 0.25
+
+_last: dict[str, tuple[transfer_job.Job, str]] = {}  # scene name -> (the job, its result action's name)
+_timers: dict[str, Callable[[], None]] = {}  # scene name -> its pending debounce timer
+
+
+def remember(scene_name: str, job: transfer_job.Job, action_name: str) -> None:
+    """Keep the last transfer of a scene for live updates."""
+    _last[scene_name] = (job, action_name)
+
+
+def forget() -> None:
+    for timer in _timers.values():
+        if bpy.app.timers.is_registered(timer):
+            bpy.app.timers.unregister(timer)
+    _timers.clear()
+    _last.clear()
+
+
+def has_result(scene_name: str) -> bool:
+    entry = _last.get(scene_name)
+    return entry is not None and entry[1] in bpy.data.actions
+
+
+def apply(scene_name: str, guidance: float) -> float:
+    """Re-run the scene's last transfer with ``guidance`` and rewrite its result action; returns the seconds taken.
+
+    Raises `TransferError` when there is nothing to update (no transfer yet, or its action was deleted).
+    """
+    begin = time.perf_counter()
+    if not has_result(scene_name):
+        raise transfer_job.TransferError("no transfer to update yet: run Transfer Style first")
+    job, action_name = _last[scene_name]
+    result = transfer_job.rerun(job, guidance)
+    transfer_job.update_result(job, result, bpy.data.actions[action_name])
+    return time.perf_counter() - begin
+
+
+def _fire(scene_name: str) -> None:
+    _timers.pop(scene_name, None)
+    scene = bpy.data.scenes.get(scene_name)
+    if scene is None or not has_result(scene_name):
+        return
+    settings = scene.mcm_ldm
+    try:
+        seconds = apply(scene_name, settings.guidance)
+        settings.status = f"guidance {settings.guidance:.2f}: updated in {seconds:.2f} s"
+    except transfer_job.TransferError as error:
+        settings.status = str(error)
+    for window in bpy.context.window_manager.windows:
+        for area in window.screen.areas:
+            area.tag_redraw()
+
+
+def schedule(scene_name: str) -> None:
+    """Update the scene's last transfer once the guidance has not changed for `DEBOUNCE_S` (UI only)."""
+    if not has_result(scene_name):
+        return
+    previous = _timers.pop(scene_name, None)
+    if previous is not None and bpy.app.timers.is_registered(previous):
+        bpy.app.timers.unregister(previous)
+
+    def fire() -> None:
+        _fire(scene_name)
+
+    _timers[scene_name] = fire
+    bpy.app.timers.register(fire, first_interval=DEBOUNCE_S)

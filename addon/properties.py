@@ -1,0 +1,126 @@
+"""The settings: the panel's (``Scene.mcm_ldm``), the mapping rows of an armature, and the preferences."""
+
+from __future__ import annotations
+
+import bpy
+from bpy.props import (
+    BoolProperty,
+    CollectionProperty,
+    EnumProperty,
+    FloatProperty,
+    IntProperty,
+    PointerProperty,
+    StringProperty,
+)
+
+from . import engine, live
+
+BACKEND_ITEMS = [
+    ("auto", "Auto", "torch on a CUDA GPU when torch is importable, else ONNX on the CPU"),
+    ("onnx", "ONNX", "onnxruntime on the CPU (bundled)"),
+    ("torch", "Torch", "PyTorch, when it is importable in Blender's Python"),
+]
+TRAJECTORY_ITEMS = [
+    ("keep", "Keep", "the content's exact root path and heading"),
+    ("model", "Model", "the root path the model generates"),
+]
+STYLE_ITEMS = [
+    ("ACTION", "Action", "the style of another action (any armature)"),
+    ("PRESET", "Preset", "one of the model's style presets"),
+    ("MIX", "Mix", "the style action mixed with a preset"),
+]
+
+_preset_items_cache: list[tuple[str, str, str]] = []
+
+
+def _is_armature(_self, obj: bpy.types.Object) -> bool:
+    return obj.type == "ARMATURE"
+
+
+def _preset_items(_self, context) -> list[tuple[str, str, str]]:
+    # Blender needs the returned strings kept alive: keep the list in a module variable.
+    names = engine.preset_names(preferences(context)[0] if context else "")
+    _preset_items_cache[:] = [(name, name.title(), f"style preset {name}") for name in names]
+    if not _preset_items_cache:
+        _preset_items_cache.append(("", "(no presets)", "the model has no style presets"))
+    return _preset_items_cache
+
+
+def _guidance_changed(self, context) -> None:
+    if self.live:
+        live.schedule(context.scene.name)
+
+
+class MappingRow(bpy.types.PropertyGroup):
+    joint: StringProperty(name="Joint", description="SMPL-22 joint")
+    bone: StringProperty(name="Bone", description="the bone whose head is this joint (empty: synthesised)")
+
+
+class TransferSettings(bpy.types.PropertyGroup):
+    content_object: PointerProperty(name="Content", type=bpy.types.Object, poll=_is_armature,
+                                    description="content armature (default: the active armature)")  # fmt: skip
+    content_action: PointerProperty(name="Action", type=bpy.types.Action,
+                                    description="content action (default: the armature's action)")  # fmt: skip
+    style_source: EnumProperty(name="Style", items=STYLE_ITEMS, default="ACTION")
+    style_object: PointerProperty(name="Style Armature", type=bpy.types.Object, poll=_is_armature,
+                                  description="the armature the style action plays on (default: found)")  # fmt: skip
+    style_action: PointerProperty(name="Style Action", type=bpy.types.Action)
+    style_preset: EnumProperty(name="Preset", items=_preset_items)
+    mix_weight: FloatProperty(name="Preset Share", min=0.0, max=1.0, default=0.5, subtype="FACTOR",
+                              description="Mix: the preset's share of the style")  # fmt: skip
+    guidance: FloatProperty(name="Guidance", min=0.0, max=6.0, default=2.5, update=_guidance_changed,
+                            description="style strength (classifier-free guidance scale)")  # fmt: skip
+    live: BoolProperty(name="Live", default=False,
+                       description="re-run the last transfer when the guidance changes")  # fmt: skip
+    steps: IntProperty(name="Steps", min=1, max=1000, default=50, description="denoising (DDIM) steps")
+    seed: IntProperty(name="Seed", min=0, default=0)
+    backend: EnumProperty(name="Backend", items=BACKEND_ITEMS, default="auto")
+    trajectory: EnumProperty(name="Trajectory", items=TRAJECTORY_ITEMS, default="keep")
+    foot_lock: BoolProperty(name="Foot Lock", default=True, description="pin the feet while in contact")
+    output_name: StringProperty(name="Output", description="name of the new action (default: content__style)")
+    mapping_preset_name: StringProperty(name="Preset Name", description="name of the mapping preset to save")
+    progress: FloatProperty(name="Progress", min=0.0, max=1.0, subtype="FACTOR", options={"SKIP_SAVE"})
+    status: StringProperty(name="Status", options={"SKIP_SAVE"})
+
+
+class Preferences(bpy.types.AddonPreferences):
+    bl_idname = __package__
+
+    model_dir: StringProperty(name="Model Folder", subtype="DIR_PATH",
+                              description="a model folder (empty: the bundled default model)")  # fmt: skip
+    threads: IntProperty(name="CPU Threads", min=0, max=256, default=0,
+                         description="inference threads (0: the runtime's default)")  # fmt: skip
+
+    def draw(self, _context) -> None:
+        self.layout.prop(self, "model_dir")
+        self.layout.prop(self, "threads")
+
+
+def preferences(context: bpy.types.Context) -> tuple[str, int | None]:
+    """(model folder, threads) from the preferences; defaults when the add-on has none registered (tests)."""
+    addon = context.preferences.addons.get(__package__)
+    if addon is None:
+        return "", None
+    prefs = addon.preferences
+    return bpy.path.abspath(prefs.model_dir) if prefs.model_dir else "", prefs.threads or None
+
+
+CLASSES = (MappingRow, TransferSettings, Preferences)
+
+
+def register() -> None:
+    for cls in CLASSES:
+        bpy.utils.register_class(cls)
+    bpy.types.Scene.mcm_ldm = PointerProperty(type=TransferSettings)
+    bpy.types.Armature.mcm_ldm_bones = CollectionProperty(type=MappingRow)
+    bpy.types.Armature.mcm_ldm_bones_index = IntProperty(name="Joint", default=0)
+    bpy.types.Armature.mcm_ldm_preset = StringProperty(name="Mapping Preset")
+
+
+def unregister() -> None:
+    del bpy.types.Armature.mcm_ldm_preset
+    del bpy.types.Armature.mcm_ldm_bones_index
+    del bpy.types.Armature.mcm_ldm_bones
+    del bpy.types.Scene.mcm_ldm
+    for cls in reversed(CLASSES):
+        bpy.utils.unregister_class(cls)

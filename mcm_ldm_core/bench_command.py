@@ -1,0 +1,298 @@
+"""``mcm-ldm bench``: latency per stage and end to end, and batch throughput, for each backend that runs here.
+
+Latency: a 196-frame content clip (the built-in walk, 9.8 s at 20 fps: 4 windows of 64 rows) stylized by a style
+clip with guidance on (2 x 4 = 8 rows per denoiser call), at 50, 20 and 10 DDIM steps. Stages:
+
+- ``encoders``: features of both clips, VAE encoder + trajectory encoder over the content windows, style encoder;
+- ``denoise``: the DDIM loop (per step: content encoder and denoiser, both guidance halves in one batch);
+- ``decode``: VAE decoder, window blending, joint recovery and foot lock;
+- ``retarget_io``: the joints retargeted onto a BVH skeleton (rotations by IK) and written to a BVH file;
+- ``e2e``: the sum of the four, from joints in to a BVH file out.
+
+Throughput: pairs per second when B pairs (the same 196-frame content and style, B = 8 and 32) share one batch per
+network call (``B x 4`` windows, x2 for guidance), at ``--throughput-steps`` (default 10, the preview setting).
+
+Every figure is the median of ``--repeats`` runs after ``--warmup`` runs (wall time; ``cpu`` is the process's CPU
+time for the 50-step run, which stays meaningful on a loaded machine). Backends: ``onnx_cpu``, ``torch_cpu``, and
+``torch_cuda`` when torch sees a GPU.
+
+``--parity-pairs N`` (needs the built data set) also transfers N validation pairs (content: a clip in the style
+``normal``; style: a clip in another style) on ONNX and on torch with the same seed and full sampling, and reports
+the largest joint difference between the two.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import statistics
+import sys
+import tempfile
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+
+from retarget.bvh import write_bvh
+
+from .cli import CommandError
+from .demo_clip import demo_walk
+from .diffusion import ddim_sample, scaled_linear_alphas_cumprod
+from .files import write_atomically
+from .model_files import ModelFolder
+from .motion import FPS, features_from_joints, joints_from_features
+from .pipeline import TRAJECTORY_DIMS, StyleTransferSession, blend_windows, crop_windows, window_starts
+from .runtime.backend import Backend, BackendError, load_backend
+from .smpl_bvh import smpl22_clip
+
+CONTENT_FRAMES = 196  # HumanML3D's longest clip (9.8 s at 20 fps)
+LATENCY_STEPS = (50, 20, 10)
+BATCH_SIZES = (8, 32)
+GUIDANCE = 2.5
+STAGES = ("encoders", "denoise", "decode", "retarget_io")
+
+
+def add_bench_parser(subparsers: argparse._SubParsersAction) -> None:
+    bench = subparsers.add_parser("bench", help="measure latency and throughput of each backend on this machine")
+    bench.add_argument("--json", type=Path, default=None, help="also write the figures to this JSON file")
+    bench.add_argument("--model", type=Path, default=None, help="model folder (default: the bundled model)")
+    bench.add_argument("--backends", default=None,
+                       help="comma-separated onnx_cpu,torch_cpu,torch_cuda (default: all that run here)")  # fmt: skip
+    bench.add_argument("--threads", type=int, default=None, help="CPU threads (default: the runtime's choice)")
+    bench.add_argument("--repeats", type=int, default=3, help="timed runs per figure; the median is reported")
+    bench.add_argument("--warmup", type=int, default=1, help="untimed runs before each figure (default 1)")
+    bench.add_argument("--throughput-steps", type=int, default=10, help="DDIM steps for throughput (default 10)")
+    bench.add_argument("--batches", default=",".join(map(str, BATCH_SIZES)),
+                       help="comma-separated batch sizes in pairs (default 8,32; empty: no throughput)")  # fmt: skip
+    bench.add_argument("--parity-pairs", type=int, default=0,
+                       help="also compare ONNX and torch on this many validation pairs (default 0)")  # fmt: skip
+    bench.add_argument("--dataset", type=Path, default=None, help="built data set (default: the user cache folder)")
+    bench.set_defaults(handler=run_bench)
+
+
+def available_backends() -> list[str]:
+    """``onnx_cpu`` always; ``torch_cpu`` when torch imports; ``torch_cuda`` when it also sees a GPU."""
+    labels = ["onnx_cpu"]
+    try:
+        import torch
+    except ImportError:
+        return labels
+    labels.append("torch_cpu")
+    if torch.cuda.is_available():
+        labels.append("torch_cuda")
+    return labels
+
+
+def _median_seconds(run: Callable[[], dict[str, float]], repeats: int, warmup: int) -> dict[str, float]:
+    """Per-key medians of ``run()``'s timings over ``repeats`` runs after ``warmup`` untimed ones."""
+    for _ in range(warmup):
+        run()
+    samples = [run() for _ in range(repeats)]
+    return {key: statistics.median(s[key] for s in samples) for key in samples[0]}
+
+
+def _latency_run(session: StyleTransferSession, content: np.ndarray, style: np.ndarray, steps: int, out_dir: Path
+                 ) -> Callable[[], dict[str, float]]:  # fmt: skip
+    def run() -> dict[str, float]:
+        begin, cpu_begin = time.perf_counter(), time.process_time()
+        session.prepare(content, style)
+        encoders = time.perf_counter() - begin
+        result = session.run(GUIDANCE, seed=0, steps=steps)
+        begin = time.perf_counter()
+        write_bvh(out_dir / "bench.bvh", smpl22_clip(result.joints, fps=FPS))
+        retarget_io = time.perf_counter() - begin
+        seconds = {"encoders": encoders, "denoise": result.seconds["denoise"], "decode": result.seconds["decode"],
+                   "retarget_io": retarget_io}  # fmt: skip
+        seconds["e2e"] = sum(seconds.values())
+        seconds["cpu"] = time.process_time() - cpu_begin
+        return seconds
+
+    return run
+
+
+def batched_transfer(backend: Backend, model: ModelFolder, content: np.ndarray, style: np.ndarray, pairs: int,
+                     steps: int) -> list[np.ndarray]:  # fmt: skip
+    """``pairs`` copies of one (content joints, style joints) pair through the networks in shared batches: every
+    window of every pair in one call per network and step (guidance halves included). Returns joints per pair."""
+    normalizer, window = model.normalizer, model.config.window
+    content_rows = normalizer.normalize(features_from_joints(content, FPS))
+    style_rows = normalizer.normalize(features_from_joints(style, FPS))
+    starts = window_starts(len(content_rows), window)
+    windows = np.concatenate([crop_windows(content_rows, starts, window)] * pairs)  # (P K, W, 263)
+    content_input = windows.copy()
+    content_input[..., TRAJECTORY_DIMS] = 0.0
+    mu, logvar = backend.encode_motion(content_input)
+    trajectory_emb = backend.encode_trajectory(np.ascontiguousarray(windows[..., TRAJECTORY_DIMS]))
+    style_windows = crop_windows(style_rows, window_starts(len(style_rows), window), window)
+    embedding = backend.embed_style(np.concatenate([style_windows] * pairs)).reshape(pairs, len(style_windows), -1)
+    embedding = embedding.mean(axis=1) / np.linalg.norm(embedding.mean(axis=1), axis=1, keepdims=True)  # (P, E)
+    rows = len(windows)
+    rng = np.random.default_rng(0)
+    z_content = (mu + np.exp(0.5 * logvar) * rng.standard_normal(mu.shape)).astype(np.float32)
+    doubled = {
+        "z_content": np.concatenate([z_content, z_content]),
+        "style": np.concatenate([np.repeat(embedding, len(starts), axis=0), np.zeros((rows, embedding.shape[1]))]),
+        "trajectory_emb": np.concatenate([trajectory_emb, trajectory_emb]),
+    }
+    doubled["style"] = doubled["style"].astype(np.float32)
+
+    def eps_fn(z_t: np.ndarray, t: int) -> np.ndarray:
+        z = z_t.astype(np.float32)
+        eps = backend.predict_noise(np.concatenate([z, z]), np.full(2 * rows, t, dtype=np.int64), **doubled)
+        return GUIDANCE * eps[:rows] + (1.0 - GUIDANCE) * eps[rows:]
+
+    cfg = model.config.diffusion
+    alphas = scaled_linear_alphas_cumprod(cfg.train_steps, cfg.beta_start, cfg.beta_end)
+    z0 = ddim_sample(eps_fn, rng.standard_normal(mu.shape), alphas, steps)
+    decoded = normalizer.denormalize(backend.decode_latent(z0.astype(np.float32)))
+    decoded = decoded.reshape(pairs, len(starts), window, -1)
+    return [joints_from_features(blend_windows(d, starts, len(content_rows)), with_final_frame=True) for d in decoded]
+
+
+def validation_pairs(dataset_dir: Path | None, count: int) -> list[tuple[str, np.ndarray, str, np.ndarray]]:
+    """``count`` (content name, joints, style name, joints) pairs: content = a validation clip in style ``normal``,
+    style = a validation clip in another style, cycling through contents and styles in name order."""
+    from .data import Dataset, DatasetError, default_dataset_dir
+
+    try:
+        dataset = Dataset.load(dataset_dir or default_dataset_dir())
+    except DatasetError as error:
+        raise CommandError(str(error)) from None
+    val = sorted(dataset.split("val"), key=lambda c: c.name)
+    contents = [c for c in val if c.style == "normal"]
+    styles = [c for c in val if c.style != "normal"]
+    if not contents or not styles:
+        raise CommandError(f"{dataset.root}: the validation split needs clips in style normal and in other styles")
+    picked = [styles[(k * 7) % len(styles)] for k in range(count)]  # 7 is prime to most counts: spread the styles
+    return [(contents[k % len(contents)].name, dataset.clip_joints(contents[k % len(contents)]), s.name,
+             dataset.clip_joints(s)) for k, s in enumerate(picked)]  # fmt: skip
+
+
+def parity(model: ModelFolder, pairs: list[tuple[str, np.ndarray, str, np.ndarray]], threads: int | None
+           ) -> dict[str, object]:  # fmt: skip
+    """Largest joint difference (mm) between ONNX and torch (CPU) over ``pairs``, seed 0, the model's steps."""
+    sessions = {name: StyleTransferSession(model, _load(model, f"{name}_cpu", threads)) for name in ("onnx", "torch")}
+    per_pair = []
+    for k, (content_name, content, style_name, style) in enumerate(pairs):
+        print(f"\rbench parity: pair {k + 1}/{len(pairs)}", end="", file=sys.stderr, flush=True)
+        joints = {}
+        for name, session in sessions.items():
+            session.prepare(content, style)
+            joints[name] = session.run(seed=0).joints
+        difference_mm = float(1000 * np.abs(joints["onnx"] - joints["torch"]).max())
+        per_pair.append({"content": content_name, "style": style_name, "max_joint_diff_mm": difference_mm})
+    print(file=sys.stderr)
+    return {"pairs": per_pair, "max_joint_diff_mm": max(p["max_joint_diff_mm"] for p in per_pair)}
+
+
+def _load(model: ModelFolder, label: str, threads: int | None) -> Backend:
+    name, device = label.split("_")
+    try:
+        return load_backend(model, backend=name, device=device, threads=threads)
+    except BackendError as error:
+        raise CommandError(f"{label}: {error}") from None
+
+
+def bench_backend(backend: Backend, model: ModelFolder, args: argparse.Namespace, batches: list[int], label: str,
+                  out_dir: Path) -> tuple[dict[str, dict[str, float]], dict[str, float]]:  # fmt: skip
+    """Latency (steps -> stage -> seconds) and throughput (batch size -> pairs per second) of one backend."""
+    content = demo_walk(duration_s=CONTENT_FRAMES / FPS)
+    style = demo_walk(duration_s=4.0)[::-1].copy()  # a different motion: the walk played backwards
+    session = StyleTransferSession(model, backend)
+    latency = {}
+    for steps in LATENCY_STEPS:
+        print(f"\rbench {label}: {steps} steps ...       ", end="", file=sys.stderr, flush=True)
+        run = _latency_run(session, content, style, steps, out_dir)
+        latency[str(steps)] = _median_seconds(run, args.repeats, args.warmup)
+    throughput = {}
+    for pairs in batches:
+        print(f"\rbench {label}: batch of {pairs} pairs ...", end="", file=sys.stderr, flush=True)
+
+        def run_batch(pairs: int = pairs) -> dict[str, float]:
+            begin = time.perf_counter()
+            batched_transfer(backend, model, content, style, pairs, args.throughput_steps)
+            return {"seconds": time.perf_counter() - begin}
+
+        throughput[str(pairs)] = pairs / _median_seconds(run_batch, args.repeats, args.warmup)["seconds"]
+    print(f"\rbench {label}: done                    ", file=sys.stderr, flush=True)
+    return latency, throughput
+
+
+def _parse_args(args: argparse.Namespace) -> tuple[list[str], list[int]]:
+    """The backend labels and batch sizes asked for; `CommandError` for bad values."""
+    if args.repeats < 1 or args.warmup < 0 or args.throughput_steps < 1 or args.parity_pairs < 0:
+        raise CommandError(
+            "--repeats and --throughput-steps must be at least 1, --warmup and --parity-pairs at least 0"
+        )
+    if args.threads is not None and args.threads < 1:
+        raise CommandError(f"--threads must be at least 1, got {args.threads}")
+    try:
+        batches = [int(b) for b in args.batches.split(",") if b.strip()]
+    except ValueError:
+        raise CommandError(f"--batches must be comma-separated numbers, got {args.batches!r}") from None
+    if any(b < 1 for b in batches):
+        raise CommandError(f"--batches must be positive, got {args.batches!r}")
+    labels = available_backends()
+    if args.backends is None:
+        return labels, batches
+    asked = [b.strip() for b in args.backends.split(",") if b.strip()]
+    missing = [b for b in asked if b not in labels]
+    if missing or not asked:
+        raise CommandError(f"--backends {args.backends!r}: choose among {', '.join(labels)} (what runs here)")
+    return asked, batches
+
+
+def run_bench(args: argparse.Namespace) -> int:
+    labels, batches = _parse_args(args)
+    model = ModelFolder.load(args.model)
+    settings = {"content_frames": CONTENT_FRAMES, "guidance": GUIDANCE, "repeats": args.repeats,
+                "warmup": args.warmup, "threads": args.threads, "throughput_steps": args.throughput_steps}  # fmt: skip
+    import onnxruntime
+
+    machine = {"cpus": os.cpu_count(), "load_average_before": os.getloadavg()[0], "platform": platform.platform(),
+               "onnxruntime": onnxruntime.__version__}  # fmt: skip
+    report: dict = {"machine": machine, "settings": settings, "latency_s": {}, "throughput_pairs_per_s": {}}
+    with tempfile.TemporaryDirectory() as tmp:
+        for label in labels:
+            backend = _load(model, label, args.threads)
+            latency, throughput = bench_backend(backend, model, args, batches, label, Path(tmp))
+            report["latency_s"][label], report["throughput_pairs_per_s"][label] = latency, throughput
+            report[f"{label}_e2e_s"] = latency["50"]["e2e"]
+    if "onnx_cpu" in labels and "torch_cpu" in labels:
+        report["onnx_speedup_vs_torch_cpu"] = report["torch_cpu_e2e_s"] / report["onnx_cpu_e2e_s"]
+    if args.parity_pairs > 0:
+        report["parity"] = parity(model, validation_pairs(args.dataset, args.parity_pairs), args.threads)
+    machine["load_average_after"] = os.getloadavg()[0]
+    print(format_report(report))
+    if args.json is not None:
+        write_atomically(args.json, lambda tmp: tmp.write_text(json.dumps(report, indent=2) + "\n"))
+        print(f"wrote {args.json}")
+    return 0
+
+
+def format_report(report: dict) -> str:
+    """The figures as text tables."""
+    settings, machine = report["settings"], report["machine"]
+    columns = (*STAGES, "e2e", "cpu")
+    lines = [
+        f"{settings['content_frames']}-frame content, guidance {settings['guidance']}, medians of "
+        f"{settings['repeats']} runs; load average {machine['load_average_before']:.2f} before, "
+        f"{machine['load_average_after']:.2f} after, {machine['cpus']} CPUs",
+        f"{'backend':12s} {'steps':>5s} " + " ".join(f"{c + ' s':>13s}" for c in columns),
+    ]
+    for label, by_steps in report["latency_s"].items():
+        for steps, seconds in by_steps.items():
+            lines.append(f"{label:12s} {steps:>5s} " + " ".join(f"{seconds[c]:13.3f}" for c in columns))
+    for label, by_batch in report["throughput_pairs_per_s"].items():
+        for pairs, rate in by_batch.items():
+            lines.append(f"{label:12s} throughput, batch of {pairs:>3s} pairs at {settings['throughput_steps']} "
+                         f"steps: {rate:.2f} pairs/s")  # fmt: skip
+    if "onnx_speedup_vs_torch_cpu" in report:
+        lines.append(f"ONNX CPU vs torch CPU, 50 steps end to end: {report['onnx_speedup_vs_torch_cpu']:.2f}x faster")
+    if "parity" in report:
+        lines.append(f"parity over {len(report['parity']['pairs'])} validation pairs: ONNX and torch joints differ by "
+                     f"at most {report['parity']['max_joint_diff_mm']:.4f} mm")  # fmt: skip
+    return "\n".join(lines)

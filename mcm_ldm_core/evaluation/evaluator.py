@@ -1,0 +1,212 @@
+"""One evaluation run: every row (references, baseline, our model's settings, ablations) on the same pairs.
+
+Every motion is scored the same way, as canonical SMPL-22 joints (first frame at the origin facing +Z, floor at
+0; real clips are recovered from their features like the model's outputs): classifier labels and embedding,
+foot-skate ratio, FSF, and TSI against the content clip (only for contents up to ``TSI_MAX_SECONDS``).
+Our model runs through the public pipeline (`StyleTransferSession`): one session per pair and model, its
+conditions cached across that model's rows.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any, Literal
+
+import numpy as np
+
+from ..motion import FPS, joints_from_features
+from ..pipeline import StyleTransferSession
+from .clips import ClipSource, EvalClip
+from .metrics import (
+    accuracy,
+    foot_skate_ratio,
+    foot_sliding_factor,
+    frechet_distance,
+    trajectory_similarity_index,
+)
+from .networks_io import AdaINTransfer, MotionClassifiers
+from .pairs import Pair
+
+TSI_MAX_SECONDS = 10.0  # the bar's TSI is on clips up to 10 s
+RowKind = Literal["real", "content", "style", "baseline", "model"]
+KeptOutputs = dict[tuple[int, str], np.ndarray]  # (pair index, row name) -> output joints (T, 22, 3)
+
+
+@dataclass(frozen=True)
+class RowSpec:
+    """One row of the report. ``model``: a key of the evaluation's models (``ours`` or an ablation's label)."""
+
+    name: str
+    kind: RowKind
+    group: str  # "reference", "baseline", "ours", "ablation"
+    model: str | None = None  # the settings below are for model rows only
+    guidance: float | None = None
+    steps: int | None = None
+    trajectory: str | None = None
+    foot_lock: bool | None = None
+
+
+def model_row(name: str, group: str, model: str, guidance: float = 2.5, steps: int = 50, trajectory: str = "keep",
+              foot_lock: bool = True) -> RowSpec:  # fmt: skip
+    return RowSpec(name, "model", group, model, guidance, steps, trajectory, foot_lock)
+
+
+REFERENCE_ROWS = (
+    RowSpec("real (C, S) clips", "real", "reference"),
+    RowSpec("content copy", "content", "reference"),
+    RowSpec("style copy", "style", "reference"),
+)
+BASELINE_ROW = RowSpec("AdaIN baseline (Aberman et al. 2020)", "baseline", "baseline")
+DEFAULT_ROW = "ours (g 2.5, keep, foot lock, 50 steps)"  # the shipped defaults: the row the quality bar judges
+OURS_ROWS = (
+    model_row("ours g 1.0", "ours", "ours", guidance=1.0),
+    model_row(DEFAULT_ROW, "ours", "ours"),
+    model_row("ours g 4.0", "ours", "ours", guidance=4.0),
+    model_row("ours trajectory model", "ours", "ours", trajectory="model"),
+    model_row("ours no foot lock", "ours", "ours", foot_lock=False),
+    model_row("ours 20 steps (fast preview)", "ours", "ours", steps=20),
+    model_row("ours 10 steps (fast preview)", "ours", "ours", steps=10),
+)
+GUIDANCE_CURVE = ("ours g 1.0", DEFAULT_ROW, "ours g 4.0")  # the SRA/CRA trade-off plot
+
+
+def ablation_rows(labels: Sequence[str]) -> list[RowSpec]:
+    """Ablation models run with the model's own trajectory (the trajectory condition is what one of them lacks)."""
+    return [model_row(f"{label} (trajectory model)", "ablation", label, trajectory="model") for label in labels]
+
+
+def full_rows(ablations: Sequence[str]) -> list[RowSpec]:
+    return [*REFERENCE_ROWS, BASELINE_ROW, *OURS_ROWS, *ablation_rows(ablations)]
+
+
+def quick_rows() -> list[RowSpec]:
+    return [REFERENCE_ROWS[0], REFERENCE_ROWS[1], BASELINE_ROW, model_row(DEFAULT_ROW, "ours", "ours")]
+
+
+@dataclass
+class Sample:
+    """One row's result on one pair."""
+
+    content: str
+    style: str
+    embedding: np.ndarray
+    skate: float
+    fsf_cm: float
+    tsi_m: float | None  # None: the content is longer than TSI_MAX_SECONDS
+    seconds: float | None  # None for copies of real clips
+
+
+@dataclass
+class RowResult:
+    spec: RowSpec
+    samples: list[Sample] = field(default_factory=list)
+
+    def summary(self, pairs: Sequence[Pair], reference_embeddings: np.ndarray) -> dict[str, Any]:
+        contents = np.array([p.target[0] for p in pairs])
+        styles = np.array([p.target[1] for p in pairs])
+        tsi = [s.tsi_m for s in self.samples if s.tsi_m is not None]
+        seconds = [s.seconds for s in self.samples if s.seconds is not None]
+        return {
+            **{k: v for k, v in asdict(self.spec).items() if v is not None},
+            "pairs": len(self.samples),
+            "cra": accuracy(np.array([s.content for s in self.samples]), contents),
+            "sra": accuracy(np.array([s.style for s in self.samples]), styles),
+            "fmd": frechet_distance(np.stack([s.embedding for s in self.samples]), reference_embeddings),
+            "foot_skate": float(np.mean([s.skate for s in self.samples])),
+            "fsf_cm_per_frame": float(np.mean([s.fsf_cm for s in self.samples])),
+            "tsi_m": float(np.mean(tsi)) if tsi else None,
+            "seconds_per_pair": float(np.mean(seconds)) if seconds else None,
+        }
+
+
+def canonical_joints(features: np.ndarray) -> np.ndarray:
+    """Canonical features (R, 263) -> joints (R + 1, 22, 3), as the pipeline recovers them."""
+    return joints_from_features(np.asarray(features, dtype=np.float32), with_final_frame=True)
+
+
+class Evaluator:
+    """Scores rows on pairs. ``models``: key -> model folder (``ours`` and each ablation's label); ``backend`` and
+    ``device`` pick each model's backend as the pipeline does (``load_backend``)."""
+
+    def __init__(self, clips: ClipSource, classifiers: MotionClassifiers, baseline: AdaINTransfer | None,
+                 models: dict[str, Path | str | None], seed: int = 0, backend: str = "auto",
+                 device: str = "auto"):  # fmt: skip
+        self.clips, self.classifiers, self.baseline = clips, classifiers, baseline
+        self.models, self.seed, self.backend, self.device = models, seed, backend, device
+        self._sessions: dict[str, StyleTransferSession] = {}
+
+    def _session(self, key: str) -> StyleTransferSession:
+        if key not in self._sessions:
+            self._sessions[key] = StyleTransferSession(self.models[key], device=self.device, backend_name=self.backend)
+        return self._sessions[key]
+
+    def backends(self) -> dict[str, str]:
+        """The backend each model ran on so far (its ``name``)."""
+        return {key: getattr(session.backend, "name", type(session.backend).__name__)
+                for key, session in self._sessions.items()}  # fmt: skip
+
+    def score(self, joints_m: np.ndarray, content_joints_m: np.ndarray, seconds: float | None) -> Sample:
+        label = self.classifiers.classify(joints_m)
+        short = len(content_joints_m) <= TSI_MAX_SECONDS * FPS
+        tsi = trajectory_similarity_index(joints_m, content_joints_m) if short else None
+        return Sample(label.content, label.style, label.embedding, foot_skate_ratio(joints_m),
+                      foot_sliding_factor(joints_m), tsi, seconds)  # fmt: skip
+
+    def embed(self, clips: Sequence[EvalClip]) -> np.ndarray:
+        """FMD embeddings (N, 2E) of real clips."""
+        return np.stack([self.classifiers.classify(canonical_joints(self.clips.features(c))).embedding for c in clips])
+
+    def classifier_accuracy(self, clips: Sequence[EvalClip]) -> dict[str, float]:
+        """Top-1 accuracy of both classifiers on real clips (the ceiling of CRA / SRA)."""
+        labels = [self.classifiers.classify(canonical_joints(self.clips.features(c))) for c in clips]
+        return {"clips": len(clips),
+                "content": accuracy(np.array([x.content for x in labels]), np.array([c.content for c in clips])),
+                "style": accuracy(np.array([x.style for x in labels]), np.array([c.style for c in clips]))}  # fmt: skip
+
+    def run(self, rows: Sequence[RowSpec], pairs: Sequence[Pair], progress: Callable[[int, int], None] | None = None,
+            keep: Callable[[Pair, RowSpec], bool] | None = None) -> tuple[list[RowResult], KeptOutputs]:  # fmt: skip
+        """Every row on every pair; also the output joints of the (pair, row) combinations ``keep`` selects (for
+        previews), keyed by (pair index, row name)."""
+        results = [RowResult(spec) for spec in rows]
+        kept: KeptOutputs = {}
+        for done, pair in enumerate(pairs):
+            content = self.clips.features(pair.content)
+            style = self.clips.features(pair.style)
+            content_joints = canonical_joints(content)
+            prepared: dict[str, float] = {}
+            for result in results:
+                joints, seconds = self._output(result.spec, pair, content, style, prepared)
+                result.samples.append(self.score(joints, content_joints, seconds))
+                if keep is not None and keep(pair, result.spec):
+                    kept[(pair.index, result.spec.name)] = joints
+            if progress is not None:
+                progress(done + 1, len(pairs))
+        return results, kept
+
+    def _output(self, spec: RowSpec, pair: Pair, content: np.ndarray, style: np.ndarray,
+                prepared: dict[str, float]) -> tuple[np.ndarray, float | None]:  # fmt: skip
+        """The row's output joints for one pair and the seconds it took (None for copies)."""
+        if spec.kind == "real":
+            return canonical_joints(self.clips.features(pair.reference)), None
+        if spec.kind == "content":
+            return canonical_joints(content), None
+        if spec.kind == "style":
+            return canonical_joints(style), None
+        begin = time.perf_counter()
+        if spec.kind == "baseline":
+            if self.baseline is None:
+                raise ValueError("the baseline row needs the baseline network")
+            joints = self.baseline.transfer(content, style)
+            return joints, time.perf_counter() - begin
+        assert spec.model is not None
+        session = self._session(spec.model)
+        if spec.model not in prepared:  # one prepare per pair and model; every row of the model pays for it
+            session.prepare(content, style)
+            prepared[spec.model] = time.perf_counter() - begin
+            begin = time.perf_counter()
+        result = session.run(spec.guidance, self.seed + pair.index, spec.steps, trajectory=spec.trajectory or "keep",
+                             foot_lock=bool(spec.foot_lock))  # fmt: skip
+        return result.joints, prepared[spec.model] + time.perf_counter() - begin
