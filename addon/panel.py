@@ -108,11 +108,4 @@ class MCM_LDM_PT_style_transfer(bpy.types.Panel):
 CLASSES = (MCM_LDM_UL_mapping, MCM_LDM_PT_style_transfer)
 
 
-def register() -> None:
-    for cls in CLASSES:
-        bpy.utils.register_class(cls)
-
-
-def unregister() -> None:
-    for cls in reversed(CLASSES):
-        bpy.utils.unregister_class(cls)
+register, unregister = bpy.utils.register_classes_factory(CLASSES)

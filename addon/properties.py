@@ -106,11 +106,11 @@ def preferences(context: bpy.types.Context) -> tuple[str, int | None]:
 
 
 CLASSES = (MappingRow, TransferSettings, Preferences)
+_register_classes, _unregister_classes = bpy.utils.register_classes_factory(CLASSES)
 
 
 def register() -> None:
-    for cls in CLASSES:
-        bpy.utils.register_class(cls)
+    _register_classes()
     bpy.types.Scene.mcm_ldm = PointerProperty(type=TransferSettings)
     bpy.types.Armature.mcm_ldm_bones = CollectionProperty(type=MappingRow)
     bpy.types.Armature.mcm_ldm_bones_index = IntProperty(name="Joint", default=0)
@@ -122,5 +122,4 @@ def unregister() -> None:
     del bpy.types.Armature.mcm_ldm_bones_index
     del bpy.types.Armature.mcm_ldm_bones
     del bpy.types.Scene.mcm_ldm
-    for cls in reversed(CLASSES):
-        bpy.utils.unregister_class(cls)
+    _unregister_classes()

@@ -6,7 +6,10 @@ Foot lock, per foot joint (ankle, toe) and per contact run of that joint: the jo
 over the frames of the run where it rests on the floor (within 1 cm of the run's lowest height). The pin lets go
 as the joint rises: the ankle within 1..3 cm (a heel-off is not pulled down), the toe only within 4..6 cm, so the
 toe stays put until it has left the floor; beyond the run the correction fades out linearly over ``BLEND_FRAMES``
-frames (offset blending: no pops).
+frames (offset blending: no pops). Sampled motion is not always clean, so: contact frames where the joint glides
+faster than 2 m/s are not pinned; a run that drifts further than 20 cm is pinned in pieces, the foot stepping from
+one pin to the next; a correction that is let go changes by at most 3 cm per frame; and a foot that still moves as
+fast as the skate metric calls skating within 5 cm of the floor is lifted clear of it (swing clearance).
 The ankle target is reached by an analytic two-bone IK of hip -> knee -> ankle (the hip stays, the knee stays in
 the plane of hip, original knee and target, both bone lengths are kept; an unreachable target is approached along
 the hip-target line). The toe then points from the solved ankle towards its own target (foot length kept), so a
@@ -33,6 +36,14 @@ PIN_MAX_STEP_M = 0.1
 # pinned on its own: a foot shuffling along the floor takes short steps instead of being dragged back a stride.
 PIN_MAX_SPAN_M = 0.2
 PIECE_GAP_FRAMES = 2  # frames between two pieces of a cut run, over which the foot moves on to its next pin
+# Swing clearance: where a foot (after pinning) moves as fast as the skate metric calls skating (over 0.5 m/s, also
+# in a 5-frame average), it is in swing, and its toe is raised to at least this height (the data's swinging toes
+# clear the metric's 5 cm; sampled ones often drag), the lift ramping in and out over SWING_RAMP_FRAMES frames. The
+# whole foot is lifted (the leg IK bends the knee), fully where the knee is at least BENT_KNEE_M off the hip-ankle
+# line and less on a straighter leg, whose knee direction is too uncertain to bend it further.
+SWING_CLEARANCE_M = 0.055
+BENT_KNEE_M = 0.1
+SWING_RAMP_FRAMES = 2
 # Where a pin is partly held (fading in or out, or letting go as the joint rises), its correction changes by at most
 # this per frame (0.6 m/s), so releasing a pin never makes the joint jump.
 CORRECTION_MAX_STEP_M = 0.03
@@ -222,6 +233,13 @@ def _unit(v: np.ndarray) -> np.ndarray:
     return v / np.maximum(np.linalg.norm(v, axis=-1, keepdims=True), _EPS)
 
 
+def _distance_to_line(points: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Distances ``(T,)`` of ``points (T, 3)`` from the lines through ``a`` and ``b`` (each ``(T, 3)``)."""
+    direction = _unit(b - a)
+    offset = points - a
+    return np.linalg.norm(offset - np.sum(offset * direction, axis=-1, keepdims=True) * direction, axis=-1)
+
+
 def two_bone_ik(
     hip: np.ndarray, knee: np.ndarray, ankle: np.ndarray, target: np.ndarray, pole_fallback: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray]:
@@ -249,6 +267,25 @@ def two_bone_ik(
     return new_knee, new_ankle
 
 
+def swing_lift(toe_m: np.ndarray, fps: float = FPS) -> np.ndarray:
+    """Heights ``(T,)`` in metres to raise a toe track ``toe_m (T, 3)`` by so that it clears ``SWING_CLEARANCE_M``
+    wherever it is below ``SKATE_HEIGHT_M`` and moves faster than ``SKATE_SPEED_M_S``, also in a
+    ``SKATE_SMOOTH_FRAMES`` moving average (a frame counts when the step into or out of it does); the lift ramps
+    linearly to zero over ``SWING_RAMP_FRAMES`` frames on each side."""
+    if len(toe_m) < 2:
+        return np.zeros(len(toe_m))
+    speed = _horizontal_speed(toe_m, fps)  # (T-1,)
+    fast_step = (speed > SKATE_SPEED_M_S) & (_moving_average(speed, SKATE_SMOOTH_FRAMES) > SKATE_SPEED_M_S)
+    fast = np.r_[fast_step, False] | np.r_[False, fast_step]
+    needed = np.where(fast & (toe_m[:, 1] < SKATE_HEIGHT_M), SWING_CLEARANCE_M - toe_m[:, 1], 0.0)
+    lift = needed.copy()
+    for k in range(1, SWING_RAMP_FRAMES + 1):
+        ramp = 1.0 - k / (SWING_RAMP_FRAMES + 1)
+        lift[k:] = np.maximum(lift[k:], ramp * needed[:-k])
+        lift[:-k] = np.maximum(lift[:-k], ramp * needed[k:])
+    return lift
+
+
 def lock_feet(joints_m: np.ndarray, contacts: np.ndarray | None = None, *, fps: float = FPS,
               blend_frames: int = BLEND_FRAMES) -> np.ndarray:  # fmt: skip
     """Joints ``(T, 22, 3)`` with each foot pinned over its contact runs (see the module docstring).
@@ -268,14 +305,18 @@ def lock_feet(joints_m: np.ndarray, contacts: np.ndarray | None = None, *, fps: 
     for (hip, knee, ankle, toe), (ankle_col, toe_col) in LEGS:
         ankle_offset, ankle_weight = pin_offsets(joints[:, ankle], contacts[:, ankle_col], ANKLE_HOLD_M, blend_frames)
         toe_offset, toe_weight = pin_offsets(joints[:, toe], contacts[:, toe_col], TOE_HOLD_M, blend_frames)
-        if not (ankle_weight.any() or toe_weight.any()):
+        # Raised in swing (the whole foot), as far as the knee is bent: lifting a straight leg would flip its knee.
+        bent = np.clip(_distance_to_line(joints[:, knee], joints[:, hip], joints[:, ankle]) / BENT_KNEE_M, 0.0, 1.0)
+        lift = (swing_lift(joints[:, toe] + toe_offset, fps) * bent)[:, None] * _UP  # (T, 3)
+        if not (ankle_weight.any() or toe_weight.any() or lift.any()):
             continue
         foot = joints[:, toe] - joints[:, ankle]
         foot_length = np.linalg.norm(foot, axis=-1, keepdims=True)
         new_knee, new_ankle = two_bone_ik(joints[:, hip], joints[:, knee], joints[:, ankle],
-                                          joints[:, ankle] + ankle_offset, forward)  # fmt: skip
+                                          joints[:, ankle] + ankle_offset + lift, forward)  # fmt: skip
         # The toe: pinned where its weight is 1, carried along with the ankle where it is 0.
-        wanted_toe = joints[:, toe] + toe_offset + (1.0 - toe_weight[:, None]) * (new_ankle - joints[:, ankle])
+        carried = new_ankle - joints[:, ankle] - lift
+        wanted_toe = joints[:, toe] + toe_offset + lift + (1.0 - toe_weight[:, None]) * carried
         direction = _unit(np.where(np.linalg.norm(wanted_toe - new_ankle, axis=-1, keepdims=True) > _EPS,
                                    wanted_toe - new_ankle, foot))  # fmt: skip
         out[:, knee], out[:, ankle] = new_knee, new_ankle

@@ -15,6 +15,7 @@ from mcm_ldm_core.footlock import (
     foot_skate_ratio,
     limit_rate,
     lock_feet,
+    swing_lift,
     pin_offsets,
     two_bone_ik,
 )
@@ -129,6 +130,23 @@ def test_limit_rate_leaves_held_frames_and_limits_the_rest() -> None:
     np.testing.assert_allclose(limited[5:, 2], [0.4, 0.3, 0.2, 0.1, 0.0], atol=1e-12)
     built_up = limit_rate(offsets[::-1], held[::-1], 0.1)  # and built up no faster
     np.testing.assert_allclose(built_up[::-1], limited)
+
+
+def test_swing_lift_raises_only_a_fast_toe_near_the_floor() -> None:
+    toe = np.zeros((30, 3))
+    toe[:, 1] = 0.01
+    toe[10:20, 2] = np.arange(1, 11) * 0.05  # 1 m/s along the floor for half a second, planted before and after
+    toe[20:, 2] = 0.5
+    lift = swing_lift(toe)
+    np.testing.assert_allclose((toe[:, 1] + lift)[10:20], 0.055)  # the dragging toe clears 5 cm
+    np.testing.assert_allclose(lift[:7], 0.0)  # the planted toe stays down, a ramp before and after the swing
+    assert np.abs(np.diff(lift)).max() <= 0.045 / 3 + 1e-9  # ramps over two frames on each side
+    high = toe.copy()
+    high[:, 1] = 0.08
+    assert not swing_lift(high).any()  # a toe that clears the floor already is left alone
+    slow = toe.copy()
+    slow[:, 2] = np.arange(30) * 0.02  # 0.4 m/s: not a skate
+    assert not swing_lift(slow).any()
 
 
 def test_two_bone_ik_reaches_keeps_lengths_and_plane() -> None:
