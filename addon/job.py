@@ -210,11 +210,12 @@ def compute(job: Job, progress: Progress | None = None) -> TransferResult:
         raise TransferError(str(error)) from None
 
 
-def rerun(job: Job, guidance: float, progress: Progress | None = None) -> TransferResult:
-    """Denoise again from the cached conditions with another guidance (the live slider)."""
+def rerun(job: Job, guidance: float, progress: Progress | None = None, steps: int | None = None) -> TransferResult:
+    """Denoise again from the cached conditions with another guidance (the live slider); ``steps`` overrides the
+    request's step count."""
     request = job.request
-    return job.session.run(guidance, request.seed, request.steps, trajectory=request.trajectory,
-                           foot_lock=request.foot_lock, progress=progress)  # fmt: skip
+    return job.session.run(guidance, request.seed, request.steps if steps is None else steps,
+                           trajectory=request.trajectory, foot_lock=request.foot_lock, progress=progress)  # fmt: skip
 
 
 # ----------------------------------------------------------------------------------------------------------------

@@ -2,6 +2,10 @@
 replaces the keys of the result action in place. Slider moves are debounced with a timer (UI); `apply` does it
 at once (headless and tests, where timers never fire).
 
+Live updates sample at most `LIVE_STEPS` DDIM steps, the fast preview setting: the evaluation report finds its
+quality within noise of 50 steps (docs/evaluation.md), and it keeps an update of a 10 s clip under a second on two
+cores. Run Transfer Style again for the panel's full step count.
+
 Only names and numpy arrays are kept between calls (no Blender structs, which undo or a file load would free).
 """
 
@@ -15,6 +19,7 @@ import bpy
 from . import job as transfer_job
 
 DEBOUNCE_S = 0.25
+LIVE_STEPS = 20
 
 _last: dict[str, tuple[transfer_job.Job, str]] = {}  # scene name -> (the job, its result action's name)
 _timers: dict[str, Callable[[], None]] = {}  # scene name -> its pending debounce timer
@@ -47,7 +52,7 @@ def apply(scene_name: str, guidance: float) -> float:
     if not has_result(scene_name):
         raise transfer_job.TransferError("no transfer to update yet: run Transfer Style first")
     job, action_name = _last[scene_name]
-    result = transfer_job.rerun(job, guidance)
+    result = transfer_job.rerun(job, guidance, steps=min(job.request.steps, LIVE_STEPS))
     transfer_job.update_result(job, result, bpy.data.actions[action_name])
     return time.perf_counter() - begin
 

@@ -36,12 +36,12 @@ PIN_MAX_STEP_M = 0.1
 # pinned on its own: a foot shuffling along the floor takes short steps instead of being dragged back a stride.
 PIN_MAX_SPAN_M = 0.2
 PIECE_GAP_FRAMES = 2  # frames between two pieces of a cut run, over which the foot moves on to its next pin
-# Swing clearance: where a foot (after pinning) moves as fast as the skate metric calls skating (over 0.5 m/s, also
-# in a 5-frame average), it is in swing, and its toe is raised to at least this height (the data's swinging toes
-# clear the metric's 5 cm; sampled ones often drag), the lift ramping in and out over SWING_RAMP_FRAMES frames. The
+# Swing clearance: where a foot (after pinning) still skates by the metric's definition (within 5 cm of the floor
+# and over 0.5 m/s, also in a 5-frame average), it is in swing, and its toe is raised to this height (the data's
+# swinging toes clear 5 cm; sampled ones often drag), the lift ramping in and out over SWING_RAMP_FRAMES frames. The
 # whole foot is lifted (the leg IK bends the knee), fully where the knee is at least BENT_KNEE_M off the hip-ankle
 # line and less on a straighter leg, whose knee direction is too uncertain to bend it further.
-SWING_CLEARANCE_M = 0.055
+SWING_CLEARANCE_M = 0.065
 BENT_KNEE_M = 0.1
 SWING_RAMP_FRAMES = 2
 # Where a pin is partly held (fading in or out, or letting go as the joint rises), its correction changes by at most
@@ -269,15 +269,18 @@ def two_bone_ik(
 
 def swing_lift(toe_m: np.ndarray, fps: float = FPS) -> np.ndarray:
     """Heights ``(T,)`` in metres to raise a toe track ``toe_m (T, 3)`` by so that it clears ``SWING_CLEARANCE_M``
-    wherever it is below ``SKATE_HEIGHT_M`` and moves faster than ``SKATE_SPEED_M_S``, also in a
-    ``SKATE_SMOOTH_FRAMES`` moving average (a frame counts when the step into or out of it does); the lift ramps
-    linearly to zero over ``SWING_RAMP_FRAMES`` frames on each side."""
+    wherever it skates by :func:`foot_skate_ratio`'s definition (below ``SKATE_HEIGHT_M`` in two adjacent frames,
+    faster than ``SKATE_SPEED_M_S`` also in a ``SKATE_SMOOTH_FRAMES`` moving average; both frames are raised); the
+    lift ramps linearly to zero over ``SWING_RAMP_FRAMES`` frames on each side."""
     if len(toe_m) < 2:
         return np.zeros(len(toe_m))
     speed = _horizontal_speed(toe_m, fps)  # (T-1,)
-    fast_step = (speed > SKATE_SPEED_M_S) & (_moving_average(speed, SKATE_SMOOTH_FRAMES) > SKATE_SPEED_M_S)
-    fast = np.r_[fast_step, False] | np.r_[False, fast_step]
-    needed = np.where(fast & (toe_m[:, 1] < SKATE_HEIGHT_M), SWING_CLEARANCE_M - toe_m[:, 1], 0.0)
+    low = toe_m[:, 1] < SKATE_HEIGHT_M
+    skating = (
+        low[:-1] & low[1:] & (speed > SKATE_SPEED_M_S) & (_moving_average(speed, SKATE_SMOOTH_FRAMES) > SKATE_SPEED_M_S)
+    )
+    raised = np.r_[skating, False] | np.r_[False, skating]
+    needed = np.where(raised, SWING_CLEARANCE_M - toe_m[:, 1], 0.0)
     lift = needed.copy()
     for k in range(1, SWING_RAMP_FRAMES + 1):
         ramp = 1.0 - k / (SWING_RAMP_FRAMES + 1)
@@ -305,7 +308,8 @@ def lock_feet(joints_m: np.ndarray, contacts: np.ndarray | None = None, *, fps: 
     for (hip, knee, ankle, toe), (ankle_col, toe_col) in LEGS:
         ankle_offset, ankle_weight = pin_offsets(joints[:, ankle], contacts[:, ankle_col], ANKLE_HOLD_M, blend_frames)
         toe_offset, toe_weight = pin_offsets(joints[:, toe], contacts[:, toe_col], TOE_HOLD_M, blend_frames)
-        # Raised in swing (the whole foot), as far as the knee is bent: lifting a straight leg would flip its knee.
+        # Raised where the pinned foot still drags (the whole foot), as far as the knee is bent: lifting a straight
+        # leg would flip its knee.
         bent = np.clip(_distance_to_line(joints[:, knee], joints[:, hip], joints[:, ankle]) / BENT_KNEE_M, 0.0, 1.0)
         lift = (swing_lift(joints[:, toe] + toe_offset, fps) * bent)[:, None] * _UP  # (T, 3)
         if not (ankle_weight.any() or toe_weight.any() or lift.any()):

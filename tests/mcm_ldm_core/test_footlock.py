@@ -10,6 +10,7 @@ import pytest
 from mcm_ldm_core.data import default_dataset_dir
 from mcm_ldm_core.demo_clip import demo_walk
 from mcm_ldm_core.footlock import (
+    SWING_CLEARANCE_M,
     contact_runs,
     detect_contacts,
     foot_skate_ratio,
@@ -138,9 +139,9 @@ def test_swing_lift_raises_only_a_fast_toe_near_the_floor() -> None:
     toe[10:20, 2] = np.arange(1, 11) * 0.05  # 1 m/s along the floor for half a second, planted before and after
     toe[20:, 2] = 0.5
     lift = swing_lift(toe)
-    np.testing.assert_allclose((toe[:, 1] + lift)[10:20], 0.055)  # the dragging toe clears 5 cm
+    np.testing.assert_allclose((toe[:, 1] + lift)[10:20], SWING_CLEARANCE_M)  # the dragging toe clears 5 cm
     np.testing.assert_allclose(lift[:7], 0.0)  # the planted toe stays down, a ramp before and after the swing
-    assert np.abs(np.diff(lift)).max() <= 0.045 / 3 + 1e-9  # ramps over two frames on each side
+    assert np.abs(np.diff(lift)).max() <= (SWING_CLEARANCE_M - 0.01) / 3 + 1e-9  # two-frame ramps each side
     high = toe.copy()
     high[:, 1] = 0.08
     assert not swing_lift(high).any()  # a toe that clears the floor already is left alone
@@ -198,5 +199,6 @@ def test_foot_lock_without_contacts_detects_them_and_leaves_a_clean_walk_alone()
     contacts = detect_contacts(walk)
     assert contacts[:, [1, 3]].mean() > 0.4  # toes are down most of the time
     locked = lock_feet(walk)
-    assert np.abs(locked - walk).max() < 0.05
+    assert np.abs(locked - walk)[..., [0, 2]].max() < 0.05  # pins and lifts barely move a clean leg sideways
+    assert np.abs(locked - walk).max() < SWING_CLEARANCE_M  # and lifting one off the floor raises it no higher
     assert foot_skate_ratio(locked) < 0.02
