@@ -41,7 +41,7 @@ PIECE_GAP_FRAMES = 2  # frames between two pieces of a cut run, over which the f
 # swinging toes clear 5 cm; sampled ones often drag), the lift ramping in and out over SWING_RAMP_FRAMES frames. The
 # whole foot is lifted (the leg IK bends the knee), fully where the knee is at least BENT_KNEE_M off the hip-ankle
 # line and less on a straighter leg, whose knee direction is too uncertain to bend it further.
-SWING_CLEARANCE_M = 0.065
+SWING_CLEARANCE_M = 0.075
 BENT_KNEE_M = 0.1
 SWING_RAMP_FRAMES = 2
 # Where a pin is partly held (fading in or out, or letting go as the joint rises), its correction changes by at most
