@@ -55,13 +55,14 @@ def test_transfer_writes_a_new_action_on_blender_5_0(transfer_5_0: dict) -> None
 
 SKATE_GAP = (
     "the core's foot lock does not yet bring the model's foot skate down to the content's on this clip "
-    "(0.48 vs 0.0, the same through numpy BVH I/O): a core issue, not the add-on's I/O"
+    "(the same through numpy BVH I/O): a core issue (issue 4's foot-skate bar), not the add-on's I/O"
 )
 
 
 @pytest.mark.xfail(strict=True, reason=SKATE_GAP)
 def test_result_feet_skate_no_more_than_the_content(transfer_5_0: dict) -> None:
-    assert transfer_5_0["skate_result"] <= transfer_5_0["skate_content"] + 0.02
+    skate_result, skate_content = transfer_5_0["skate_result"], transfer_5_0["skate_content"]
+    assert skate_result <= skate_content + 0.02, f"result skates {skate_result:.3f}, content {skate_content:.3f}"
 
 
 @pytest.mark.parametrize("version", ["4.2", "4.5"])
