@@ -322,3 +322,25 @@ def test_real_sample_clips_pair_and_train(tmp_path: Path) -> None:
     assert {windows.clips[t].name for t in target} <= {"dataset-1_walk_normal_001", "dataset-1_walk_old_001"}
     entry = _train("vae", tmp_path / "ds", tmp_path / "run", max_steps=10)
     assert entry["steps"] == 10 and entry["validation_split"] == "train" and entry["validation"]["mpjpe_mm"] > 0
+
+
+def test_weight_average_switched_on_at_resume(synthetic_data: Path, tmp_path: Path) -> None:
+    """A run resumed with ``ema_decay`` keeps an average from the resumed weights on (checkpointed, one update per
+    step), and exports it."""
+    tiny = (CONFIG_DIR / "tiny.toml").read_text()
+    averaged = tmp_path / "tiny_ema.toml"
+    averaged.write_text(tiny.replace("[train_vae]\n", "[train_vae]\nema_decay = 0.9\n"))
+    assert load_config(averaged).train_vae.ema_decay == 0.9
+    out = tmp_path / "run"
+    _train("vae", synthetic_data, out, tiny=False, config=CONFIG_DIR / "tiny.toml", max_steps=30)
+    assert torch.load(out / "vae.ckpt.pt", weights_only=False)["average"] is None
+    entry = _train("vae", synthetic_data, out, tiny=False, config=averaged, max_steps=60, resume=True)
+    ckpt = torch.load(out / "vae.ckpt.pt", weights_only=False)
+    average = ckpt["average"]
+    assert int(average["n_averaged"]) == 30
+    raw = ckpt["trainable"]
+    differs = [k for k in raw if not torch.equal(raw[k], average[f"module.{k}"])]
+    assert differs  # the average lags the raw weights
+    assert entry["best_step"] == 60  # the average validated best (the tiny run still improves at every check)
+    exported = load_file(str(out / "vae.safetensors"))
+    assert all(torch.equal(exported[k], average[f"module.{k}"]) for k in exported)
