@@ -33,7 +33,7 @@ import numpy as np
 
 from retarget import smpl22
 
-from .diffusion import ddim_sample, scaled_linear_alphas_cumprod
+from .diffusion import ddim_sample, guided, scaled_linear_alphas_cumprod
 from .footlock import lock_feet
 from .model_files import ModelFolder
 from .motion import (
@@ -380,15 +380,14 @@ class StyleTransferSession:
         doubled_style = np.concatenate([style, np.zeros_like(style)])  # the null style: zeros
         doubled_trajectory = np.concatenate([trajectory_emb, trajectory_emb])
 
-        def guided_eps_fn(z_t: np.ndarray, t: int) -> np.ndarray:
+        def eps_cond_uncond(z_t: np.ndarray, t: int) -> tuple[np.ndarray, np.ndarray]:
             z = z_t.astype(np.float32)
             timesteps = np.full(2 * batch, t, dtype=np.int64)
             eps = self.backend.predict_noise(np.concatenate([z, z]), timesteps, doubled_content, doubled_style,
                                              doubled_trajectory)  # fmt: skip
-            cond, uncond = eps[:batch], eps[batch:]
-            return guidance * cond + (1.0 - guidance) * uncond
+            return eps[:batch], eps[batch:]
 
-        return guided_eps_fn
+        return guided(eps_cond_uncond, guidance)
 
 
 Transfer = StyleTransferSession
