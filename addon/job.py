@@ -118,7 +118,7 @@ def _animated_bones(action: bpy.types.Action) -> set[str]:
     return {path.split('"')[1] for path in paths if path.startswith("pose.bones[")}
 
 
-def _smpl_joints(
+def smpl22_joints(
     context: bpy.types.Context, obj: bpy.types.Object, action: bpy.types.Action, what: str
 ) -> tuple[rig_io.ArmatureRig, JointMap, rig_io.SampledMotion, np.ndarray]:
     """Map ``obj``, evaluate ``action`` on it, and convert to SMPL-22 joints (T, 22, 3) at 20 fps."""
@@ -165,7 +165,7 @@ def read_job(context: bpy.types.Context, request: Request) -> Job:
         session = engine.new_session(request.model_dir, request.backend, request.threads)
     except (ModelNotFoundError, BackendError) as error:
         raise TransferError(str(error)) from None
-    rig, joint_map, motion, joints = _smpl_joints(context, content_obj, content_action, "content")
+    rig, joint_map, motion, joints = smpl22_joints(context, content_obj, content_action, "content")
     style: list[str | np.ndarray] = []
     if request.style_kind in ("PRESET", "MIX"):
         if request.style_preset not in session.model.style_presets:
@@ -178,7 +178,7 @@ def read_job(context: bpy.types.Context, request: Request) -> Job:
         style_obj = (
             _armature(request.style_object, "style") if request.style_object else owner(style_action, content_obj)
         )
-        style.append(_smpl_joints(context, style_obj, style_action, "style")[3])
+        style.append(smpl22_joints(context, style_obj, style_action, "style")[3])
     if request.style_kind in ("PRESET", "MIX"):
         style.append(request.style_preset)
     weights = [1.0 - request.mix_weight, request.mix_weight] if request.style_kind == "MIX" else None

@@ -9,7 +9,8 @@ toe stays put until it has left the floor; beyond the run the correction fades o
 frames (offset blending: no pops). Sampled motion is not always clean, so: contact frames where the joint glides
 faster than 2 m/s are not pinned; a run that drifts further than 20 cm is pinned in pieces, the foot stepping from
 one pin to the next; a correction that is let go changes by at most 3 cm per frame; and a foot that still moves as
-fast as the skate metric calls skating within 5 cm of the floor is lifted clear of it (swing clearance).
+fast as the skate metric calls skating within 5 cm of the floor is lifted clear of it (swing clearance), never a
+foot that stands still, and once more where the solved leg still drags.
 The ankle target is reached by an analytic two-bone IK of hip -> knee -> ankle (the hip stays, the knee stays in
 the plane of hip, original knee and target, both bone lengths are kept; an unreachable target is approached along
 the hip-target line). The toe then points from the solved ankle towards its own target (foot length kept), so a
@@ -38,7 +39,8 @@ PIN_MAX_SPAN_M = 0.2
 PIECE_GAP_FRAMES = 2  # frames between two pieces of a cut run, over which the foot moves on to its next pin
 # Swing clearance: where a foot (after pinning) still skates by the metric's definition (within 5 cm of the floor
 # and over 0.5 m/s, also in a 5-frame average), it is in swing, and its toe is raised to this height (the data's
-# swinging toes clear 5 cm; sampled ones often drag), the lift ramping in and out over SWING_RAMP_FRAMES frames. The
+# swinging toes clear 5 cm; sampled ones often drag), the lift ramping in and out over SWING_RAMP_FRAMES frames
+# (not into frames where the toe stands still: a planted foot stays on the floor, it does not hover). The
 # whole foot is lifted (the leg IK bends the knee), fully where the knee is at least BENT_KNEE_M off the hip-ankle
 # line and less on a straighter leg, whose knee direction is too uncertain to bend it further.
 SWING_CLEARANCE_M = 0.075
@@ -271,7 +273,8 @@ def swing_lift(toe_m: np.ndarray, fps: float = FPS) -> np.ndarray:
     """Heights ``(T,)`` in metres to raise a toe track ``toe_m (T, 3)`` by so that it clears ``SWING_CLEARANCE_M``
     wherever it skates by :func:`foot_skate_ratio`'s definition (below ``SKATE_HEIGHT_M`` in two adjacent frames,
     faster than ``SKATE_SPEED_M_S`` also in a ``SKATE_SMOOTH_FRAMES`` moving average; both frames are raised); the
-    lift ramps linearly to zero over ``SWING_RAMP_FRAMES`` frames on each side."""
+    lift ramps linearly to zero over ``SWING_RAMP_FRAMES`` frames on each side, but never into a frame where the toe
+    stands still (no faster than ``SKATE_SPEED_M_S`` to either neighbour): a planted foot stays on the floor."""
     if len(toe_m) < 2:
         return np.zeros(len(toe_m))
     speed = _horizontal_speed(toe_m, fps)  # (T-1,)
@@ -280,13 +283,35 @@ def swing_lift(toe_m: np.ndarray, fps: float = FPS) -> np.ndarray:
         low[:-1] & low[1:] & (speed > SKATE_SPEED_M_S) & (_moving_average(speed, SKATE_SMOOTH_FRAMES) > SKATE_SPEED_M_S)
     )
     raised = np.r_[skating, False] | np.r_[False, skating]
+    planted = (np.r_[speed[:1], speed] <= SKATE_SPEED_M_S) & (np.r_[speed, speed[-1:]] <= SKATE_SPEED_M_S)
     needed = np.where(raised, SWING_CLEARANCE_M - toe_m[:, 1], 0.0)
     lift = needed.copy()
     for k in range(1, SWING_RAMP_FRAMES + 1):
         ramp = 1.0 - k / (SWING_RAMP_FRAMES + 1)
         lift[k:] = np.maximum(lift[k:], ramp * needed[:-k])
         lift[:-k] = np.maximum(lift[:-k], ramp * needed[k:])
-    return lift
+    return np.where(planted & ~raised, 0.0, lift)
+
+
+def _solve_leg(joints: np.ndarray, leg: tuple[int, int, int, int], ankle_offset: np.ndarray, toe_offset: np.ndarray,
+               toe_weight: np.ndarray, lift: np.ndarray, forward: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:  # fmt: skip
+    """Knee, ankle and toe ``(T, 3)`` of one leg (hip, knee, ankle, toe joint indices) of ``joints (T, 22, 3)``,
+    with the ankle moved by ``ankle_offset + lift`` through the two-bone IK (``forward``: the knee's fallback pole),
+    and the toe at ``toe_offset + lift`` where ``toe_weight`` is 1 and carried along with the ankle where it is 0."""
+    hip, knee, ankle, toe = leg
+    foot = joints[:, toe] - joints[:, ankle]
+    foot_length = np.linalg.norm(foot, axis=-1, keepdims=True)
+    new_knee, new_ankle = two_bone_ik(joints[:, hip], joints[:, knee], joints[:, ankle],
+                                      joints[:, ankle] + ankle_offset + lift, forward)  # fmt: skip
+    carried = new_ankle - joints[:, ankle] - lift
+    wanted_toe = joints[:, toe] + toe_offset + lift + (1.0 - toe_weight[:, None]) * carried
+    direction = _unit(np.where(np.linalg.norm(wanted_toe - new_ankle, axis=-1, keepdims=True) > _EPS,
+                               wanted_toe - new_ankle, foot))  # fmt: skip
+    new_toe = new_ankle + foot_length * direction
+    # Turning the foot about the solved ankle must not push the toe through the floor (y = 0), nor lower than it
+    # already was.
+    new_toe[:, 1] = np.maximum(new_toe[:, 1], np.minimum(joints[:, toe, 1], 0.0))
+    return new_knee, new_ankle, new_toe
 
 
 def lock_feet(joints_m: np.ndarray, contacts: np.ndarray | None = None, *, fps: float = FPS,
@@ -314,18 +339,12 @@ def lock_feet(joints_m: np.ndarray, contacts: np.ndarray | None = None, *, fps: 
         lift = (swing_lift(joints[:, toe] + toe_offset, fps) * bent)[:, None] * _UP  # (T, 3)
         if not (ankle_weight.any() or toe_weight.any() or lift.any()):
             continue
-        foot = joints[:, toe] - joints[:, ankle]
-        foot_length = np.linalg.norm(foot, axis=-1, keepdims=True)
-        new_knee, new_ankle = two_bone_ik(joints[:, hip], joints[:, knee], joints[:, ankle],
-                                          joints[:, ankle] + ankle_offset + lift, forward)  # fmt: skip
-        # The toe: pinned where its weight is 1, carried along with the ankle where it is 0.
-        carried = new_ankle - joints[:, ankle] - lift
-        wanted_toe = joints[:, toe] + toe_offset + lift + (1.0 - toe_weight[:, None]) * carried
-        direction = _unit(np.where(np.linalg.norm(wanted_toe - new_ankle, axis=-1, keepdims=True) > _EPS,
-                                   wanted_toe - new_ankle, foot))  # fmt: skip
-        out[:, knee], out[:, ankle] = new_knee, new_ankle
-        out[:, toe] = new_ankle + foot_length * direction
-        # Turning the foot about the solved ankle must not push the toe through the floor (y = 0), nor lower than
-        # it already was.
-        out[:, toe, 1] = np.maximum(out[:, toe, 1], np.minimum(joints[:, toe, 1], 0.0))
+        leg = _solve_leg(joints, (hip, knee, ankle, toe), ankle_offset, toe_offset, toe_weight, lift, forward)
+        # The solved toe differs a little from the pinned track the lift was computed on: where it still drags,
+        # lift once more.
+        residual = (swing_lift(leg[2], fps) * bent)[:, None] * _UP
+        if residual.any():
+            leg = _solve_leg(joints, (hip, knee, ankle, toe), ankle_offset, toe_offset, toe_weight, lift + residual,
+                             forward)  # fmt: skip
+        out[:, knee], out[:, ankle], out[:, toe] = leg
     return out.astype(np.float32)

@@ -10,7 +10,8 @@ are denoised together (one ``predict_noise`` call per step for every window and 
 guidance), decoded, and blended in feature space with linear cross-fades whose weights sum to one, so the blend is
 continuous; the blend is then lightly smoothed over time (``DECODE_SMOOTHING_FRAMES``). The global root path is
 recovered by integrating the blended root velocities over the whole clip (``joints_from_features`` on the full
-sequence), so there are no seams in the trajectory either.
+sequence), so there are no seams in the trajectory either. The recovered joints get SMPL-22's exact bone lengths
+(:func:`with_skeleton_lengths`) before foot lock, so that pinned feet stay pinned on any rig.
 
 Trajectory ``"keep"`` copies the content's root yaw velocity, root x/z velocity (dims 0..2, exactly the
 trajectory condition) and the root's local x/z velocity (dims 193, 195) into the output features before the joints
@@ -56,6 +57,8 @@ CONTACT_PROBABILITY = 0.5  # a decoded contact dim above this counts as a contac
 # one latent token per 4 frames; on sampled latents the step between two tokens can show as a one-frame jump of a
 # hand or foot. Smoothing real clips this much moves their joints by 5.1 mm on average (the VAE's own error: 9 mm).
 DECODE_SMOOTHING_FRAMES = 1.25
+FLOOR_JOINTS = (10, 11)  # the toes: whose low heights define the floor when decoded bones get exact lengths
+FLOOR_PERCENTILE = 5.0
 
 TRAJECTORY_DIMS = slice(ROOT_YAW_VELOCITY.start, ROOT_LINEAR_VELOCITY.stop)  # dims 0..2
 # Dims copied from the content with trajectory "keep": root yaw velocity, root x/z velocity, root local x/z velocity.
@@ -125,6 +128,20 @@ def gaussian_smooth(rows: np.ndarray, sigma_frames: float) -> np.ndarray:
     kernel /= kernel.sum()
     padded = np.concatenate([np.repeat(rows[:1], radius, axis=0), rows, np.repeat(rows[-1:], radius, axis=0)])
     return sum(weight * padded[k : k + len(rows)] for k, weight in enumerate(kernel))
+
+
+def with_skeleton_lengths(joints_m: np.ndarray) -> np.ndarray:
+    """Decoded joints ``(T, 22, 3)`` rebuilt with SMPL-22's bone lengths (each bone's direction and the root kept),
+    then raised or lowered as a whole so that the toes' low heights (``FLOOR_PERCENTILE``) stay where they were.
+
+    Decoded bones are off by about a centimetre (shins shorter on average); every rig retarget rebuilds the chain
+    with exact lengths, which would move pinned feet by as much. Foot lock therefore works on exact lengths."""
+    rebuilt = smpl22.reproportion(joints_m)
+    toes = list(FLOOR_JOINTS)
+    rebuilt[..., 1] += np.percentile(joints_m[:, toes, 1], FLOOR_PERCENTILE) - np.percentile(
+        rebuilt[:, toes, 1], FLOOR_PERCENTILE
+    )
+    return rebuilt.astype(np.float32)
 
 
 # ----------------------------------------------------------------------------------------------------------------
@@ -354,7 +371,7 @@ class StyleTransferSession:
         features = gaussian_smooth(features, DECODE_SMOOTHING_FRAMES).astype(np.float32)
         if trajectory == "keep":
             features[:, KEEP_TRAJECTORY_DIMS] = content.features[:, KEEP_TRAJECTORY_DIMS]
-        joints = joints_from_features(features, with_final_frame=True)
+        joints = with_skeleton_lengths(joints_from_features(features, with_final_frame=True))
         contacts = features[:, FOOT_CONTACTS] > CONTACT_PROBABILITY
         contacts = np.concatenate([contacts, contacts[-1:]])
         if foot_lock:

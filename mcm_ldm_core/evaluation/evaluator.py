@@ -2,7 +2,8 @@
 
 Every motion is scored the same way, as canonical SMPL-22 joints (first frame at the origin facing +Z, floor at
 0; real clips are recovered from their features like the model's outputs): classifier labels and embedding,
-foot-skate ratio, FSF, and TSI against the content clip (only for contents up to ``TSI_MAX_SECONDS``).
+foot-skate ratio, floor-contact share, FSF, and TSI against the content clip (only for contents up to
+``TSI_MAX_SECONDS``).
 Our model runs through the public pipeline (`StyleTransferSession`): one session per pair and model, its
 conditions cached across that model's rows.
 """
@@ -22,6 +23,7 @@ from ..pipeline import StyleTransferSession
 from .clips import ClipSource, EvalClip
 from .metrics import (
     accuracy,
+    foot_contact_share,
     foot_skate_ratio,
     foot_sliding_factor,
     frechet_distance,
@@ -94,6 +96,7 @@ class Sample:
     style: str
     embedding: np.ndarray
     skate: float
+    contact: float
     fsf_cm: float
     tsi_m: float | None  # None: the content is longer than TSI_MAX_SECONDS
     seconds: float | None  # None for copies of real clips
@@ -116,6 +119,7 @@ class RowResult:
             "sra": accuracy(np.array([s.style for s in self.samples]), styles),
             "fmd": frechet_distance(np.stack([s.embedding for s in self.samples]), reference_embeddings),
             "foot_skate": float(np.mean([s.skate for s in self.samples])),
+            "foot_contact": float(np.mean([s.contact for s in self.samples])),
             "fsf_cm_per_frame": float(np.mean([s.fsf_cm for s in self.samples])),
             "tsi_m": float(np.mean(tsi)) if tsi else None,
             "seconds_per_pair": float(np.mean(seconds)) if seconds else None,
@@ -153,7 +157,7 @@ class Evaluator:
         short = len(content_joints_m) <= TSI_MAX_SECONDS * FPS
         tsi = trajectory_similarity_index(joints_m, content_joints_m) if short else None
         return Sample(label.content, label.style, label.embedding, foot_skate_ratio(joints_m),
-                      foot_sliding_factor(joints_m), tsi, seconds)  # fmt: skip
+                      foot_contact_share(joints_m), foot_sliding_factor(joints_m), tsi, seconds)  # fmt: skip
 
     def embed(self, clips: Sequence[EvalClip]) -> np.ndarray:
         """FMD embeddings (N, 2E) of real clips."""

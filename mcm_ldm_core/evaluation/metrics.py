@@ -4,6 +4,7 @@
 - FMD: the Fréchet distance between Gaussians fitted to classifier embeddings (:func:`frechet_distance`).
 - Foot-skate ratio: :func:`mcm_ldm_core.footlock.foot_skate_ratio` (one implementation, used by foot lock's tests).
 - TSI: :func:`trajectory_similarity_index`, mean distance (m) of the root XZ paths after aligning the starts.
+- Floor contact: :func:`foot_contact_share`, the share of frames the skate ratio judges.
 - FSF: :func:`foot_sliding_factor`, mean horizontal foot displacement (cm/frame) over the contact frames of the
   skate metric (feet 10 and 11 below 5 cm in two adjacent frames).
 """
@@ -17,7 +18,14 @@ from ..motion import NUM_JOINTS
 
 M_TO_CM = 100.0
 
-__all__ = ["accuracy", "foot_skate_ratio", "foot_sliding_factor", "frechet_distance", "trajectory_similarity_index"]
+__all__ = [
+    "accuracy",
+    "foot_contact_share",
+    "foot_skate_ratio",
+    "foot_sliding_factor",
+    "frechet_distance",
+    "trajectory_similarity_index",
+]
 
 
 def _joints(joints_m: np.ndarray, name: str) -> np.ndarray:
@@ -65,11 +73,25 @@ def trajectory_similarity_index(output_m: np.ndarray, content_m: np.ndarray) -> 
     return float(np.linalg.norm(path_out - path_content, axis=1).mean())
 
 
+def _floor_contacts(joints_m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Feet 10 and 11 ``(T, 2, 3)`` and their floor contacts ``(T-1, 2)``: below 5 cm in both frames (the skate
+    metric's contact frames)."""
+    feet = _joints(joints_m, "joints")[:, list(SKATE_FEET)]  # (T, 2, 3)
+    low = feet[..., 1] < SKATE_HEIGHT_M
+    return feet, low[:-1] & low[1:]
+
+
+def foot_contact_share(joints_m: np.ndarray) -> float:
+    """The share of frames (both feet pooled, 0..1) in which a foot is on the floor by the skate metric's
+    definition: the skate ratio's denominator. A foot that never touches the floor cannot skate; this says how
+    much of the motion the skate ratio judges (real walks: about 0.7)."""
+    _, contact = _floor_contacts(joints_m)
+    return float(contact.mean()) if contact.size else 0.0
+
+
 def foot_sliding_factor(joints_m: np.ndarray) -> float:
     """FSF (cm/frame): mean horizontal displacement of feet 10 and 11 over the frames where the foot is below 5 cm
     in both frames (the skate metric's contacts); 0 when the feet never touch the floor."""
-    feet = _joints(joints_m, "joints")[:, list(SKATE_FEET)]  # (T, 2, 3)
-    low = feet[..., 1] < SKATE_HEIGHT_M
-    contact = low[:-1] & low[1:]  # (T-1, 2)
+    feet, contact = _floor_contacts(joints_m)
     step = np.linalg.norm(np.diff(feet[..., [0, 2]], axis=0), axis=-1)  # (T-1, 2) metres per frame
     return float(step[contact].mean() * M_TO_CM) if contact.any() else 0.0

@@ -67,11 +67,12 @@ def _fmt(value: Any, percent: bool = False) -> str:
 
 
 def markdown_table(rows: Sequence[dict[str, Any]]) -> str:
-    lines = ["| row | CRA | SRA | FMD | foot skate | FSF (cm/frame) | TSI (m) | s / pair |",
-             "|---|---:|---:|---:|---:|---:|---:|---:|"]  # fmt: skip
+    lines = ["| row | CRA | SRA | FMD | foot skate | floor contact | FSF (cm/frame) | TSI (m) | s / pair |",
+             "|---|---:|---:|---:|---:|---:|---:|---:|---:|"]  # fmt: skip
     for r in rows:
         lines.append(f"| {r['name']} | {_fmt(r['cra'], True)} | {_fmt(r['sra'], True)} | {r['fmd']:.2f} | "
-                     f"{_fmt(r['foot_skate'], True)} | {r['fsf_cm_per_frame']:.2f} | {_fmt(r['tsi_m'])} | "
+                     f"{_fmt(r['foot_skate'], True)} | {_fmt(r.get('foot_contact'), True)} | "
+                     f"{r['fsf_cm_per_frame']:.2f} | {_fmt(r['tsi_m'])} | "
                      f"{_fmt(r['seconds_per_pair'])} |")  # fmt: skip
     return "\n".join(lines)
 

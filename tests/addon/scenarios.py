@@ -140,6 +140,17 @@ def scenario_transfer(out: dict, content: str, style: str, backend: str = "auto"
     content_feet = _feet_world_m(walker, bpy.data.actions["walk"], feet, 1.0)
     out["travel_content_m"] = float(abs(content_feet[-1, 0, [0, 2]] - content_feet[0, 0, [0, 2]]).sum())
     out["travel_result_m"] = float(abs(result_feet[-1, 0, [0, 2]] - result_feet[0, 0, [0, 2]]).sum())
+    # The metric's own space (DESIGN.md §6: SMPL-22 toes at 20 fps): both actions read back through the add-on's
+    # reading path (evaluated bones -> SMPL-22). A rig's toe bone rests a few cm up, so at the rig's toes few frames
+    # count as contact at all.
+    from addon import job
+    from mcm_ldm_core.footlock import SKATE_FEET, SKATE_HEIGHT_M, foot_skate_ratio
+
+    for label, measured in (("content", bpy.data.actions["walk"]), ("result", action)):
+        joints = job.smpl22_joints(bpy.context, walker, measured, label)[3]
+        out[f"skate_smpl_{label}"] = float(foot_skate_ratio(joints))
+        low = joints[:, list(SKATE_FEET), 1] < SKATE_HEIGHT_M
+        out[f"contact_smpl_{label}"] = float((low[:-1] & low[1:]).mean())  # the share of frames the metric judges
     # The same transfer through the numpy path (retarget's BVH I/O, no Blender): the add-on's rig I/O adds nothing.
     from mcm_ldm_core.pipeline import transfer
     from retarget.bvh import read_bvh
@@ -161,6 +172,40 @@ def scenario_transfer(out: dict, content: str, style: str, backend: str = "auto"
     out["live_same_action"] = walker.animation_data.action == action
     out["live_changed_keys"] = _fcurve_snapshot(action) != before
     out["live_actions"] = sorted(a.name for a in bpy.data.actions)
+
+
+def scenario_undo(out: dict, content: str, style: str) -> None:
+    """One undo step takes a transfer back (and one redo brings it again), as Ctrl+Z does in the UI.
+
+    Operators called from Python push their undo step only when asked to (the second positional argument)."""
+    import bpy
+
+    _register_repo_addon()
+    _import_bvh(content, "walk", scale=0.01)
+    _import_bvh(style, "old", scale=0.01)
+    bpy.context.view_layer.objects.active = bpy.data.objects["walk"]
+    bpy.ops.ed.undo_push(message="scene ready")
+
+    def state() -> dict:
+        walker = bpy.data.objects["walk"]  # looked up again: undo reloads the data blocks
+        return {"actions": sorted(a.name for a in bpy.data.actions), "assigned": walker.animation_data.action.name,
+                "walk_keys": _fcurve_snapshot(bpy.data.actions["walk"])}  # fmt: skip
+
+    before = state()
+    out["result"] = sorted(bpy.ops.mcm_ldm.transfer_style("EXEC_DEFAULT", True, content_object="walk",
+                                                          content_action="walk", style_action="old", steps=10))  # fmt: skip
+    after = state()
+    out["after"] = {"actions": after["actions"], "assigned": after["assigned"]}
+    bpy.ops.ed.undo()
+    out["undone_equals_before"] = state() == before
+    bpy.ops.ed.redo()
+    out["redone_equals_after"] = state() == after
+    result_keys = _fcurve_snapshot(bpy.data.actions["walk__old"])
+    bpy.context.scene.mcm_ldm.guidance = 4.0
+    out["live_result"] = sorted(bpy.ops.mcm_ldm.update_guidance("EXEC_DEFAULT", True))
+    out["live_changed_keys"] = _fcurve_snapshot(bpy.data.actions["walk__old"]) != result_keys
+    bpy.ops.ed.undo()
+    out["live_undone"] = _fcurve_snapshot(bpy.data.actions["walk__old"]) == result_keys
 
 
 def scenario_errors(out: dict, content: str) -> None:

@@ -53,16 +53,29 @@ def test_transfer_writes_a_new_action_on_blender_5_0(transfer_5_0: dict) -> None
     _check_transfer(transfer_5_0)
 
 
-SKATE_GAP = (
-    "the core's foot lock does not yet bring the model's foot skate down to the content's on this clip "
-    "(the same through numpy BVH I/O): a core issue (issue 4's foot-skate bar), not the add-on's I/O"
-)
-
-
-@pytest.mark.xfail(strict=True, reason=SKATE_GAP)
 def test_result_feet_skate_no_more_than_the_content(transfer_5_0: dict) -> None:
-    skate_result, skate_content = transfer_5_0["skate_result"], transfer_5_0["skate_content"]
-    assert skate_result <= skate_content + 0.02, f"result skates {skate_result:.3f}, content {skate_content:.3f}"
+    """Foot skate (DESIGN.md §6) of the result and of the content, both read back from the evaluated armature and
+    measured where the metric is defined: SMPL-22 toes at 20 fps, through the add-on's own reading path."""
+    out = transfer_5_0
+    skate_result, skate_content = out["skate_smpl_result"], out["skate_smpl_content"]
+    assert skate_content > 0.0  # real data is not 0: the measurement sees the content's contacts
+    # The feet are on the floor for a fair share of the frames (no skate is trivially no contact).
+    assert out["contact_smpl_result"] >= 0.3 * out["contact_smpl_content"], out
+    assert skate_result <= skate_content, f"result skates {skate_result:.3f}, content {skate_content:.3f}"
+
+
+@pytest.mark.parametrize("version", ["5.0", "4.2", "4.5"])
+def test_one_undo_step_takes_a_transfer_back(
+    version: str, blender_python: str, clip_paths: dict[str, Path], tmp_path: Path
+) -> None:
+    python = blender_python if version == "5.0" else older_blender_python(version)
+    out = run_scenario(python, "undo", clip_paths["walk"], clip_paths["old"], tmp_path=tmp_path)
+    assert out["result"] == ["FINISHED"]
+    assert out["after"] == {"actions": ["old", "walk", "walk__old"], "assigned": "walk__old"}
+    assert out["undone_equals_before"]  # no new action, the content's action assigned again and unchanged
+    assert out["redone_equals_after"]
+    assert out["live_result"] == ["FINISHED"] and out["live_changed_keys"]
+    assert out["live_undone"]  # a live guidance update is one undo step too
 
 
 @pytest.mark.parametrize("version", ["4.2", "4.5"])

@@ -139,9 +139,9 @@ def test_swing_lift_raises_only_a_fast_toe_near_the_floor() -> None:
     toe[10:20, 2] = np.arange(1, 11) * 0.05  # 1 m/s along the floor for half a second, planted before and after
     toe[20:, 2] = 0.5
     lift = swing_lift(toe)
-    np.testing.assert_allclose((toe[:, 1] + lift)[10:20], SWING_CLEARANCE_M)  # the dragging toe clears 5 cm
-    np.testing.assert_allclose(lift[:7], 0.0)  # the planted toe stays down, a ramp before and after the swing
-    assert np.abs(np.diff(lift)).max() <= (SWING_CLEARANCE_M - 0.01) / 3 + 1e-9  # two-frame ramps each side
+    np.testing.assert_allclose((toe[:, 1] + lift)[9:20], SWING_CLEARANCE_M)  # both frames of each dragging step
+    np.testing.assert_allclose(lift[:9], 0.0)  # the planted toe stays on the floor: no ramp into standing frames
+    np.testing.assert_allclose(lift[20:], 0.0)
     high = toe.copy()
     high[:, 1] = 0.08
     assert not swing_lift(high).any()  # a toe that clears the floor already is left alone

@@ -9,6 +9,7 @@ import scipy.linalg
 
 from mcm_ldm_core.evaluation.metrics import (
     accuracy,
+    foot_contact_share,
     foot_skate_ratio,
     foot_sliding_factor,
     frechet_distance,
@@ -70,6 +71,15 @@ def test_foot_sliding_factor_and_skate_on_a_sliding_foot() -> None:
     lifted = joints.copy()
     lifted[:, [10, 11], 1] = 0.3
     assert foot_sliding_factor(lifted) == 0.0
+
+
+def test_foot_contact_share_counts_the_frames_the_skate_ratio_judges() -> None:
+    joints = _standing(41)
+    assert foot_contact_share(joints) == pytest.approx(1.0)
+    joints[20:, 10, 1] = 0.3  # the left toe leaves the floor halfway: its last floor pair is frames 18-19
+    assert foot_contact_share(joints) == pytest.approx((40 + 19) / 80)
+    joints[:, [10, 11], 1] = 0.3  # a motion in the air: no skate, and no contact either
+    assert foot_contact_share(joints) == 0.0 and foot_skate_ratio(joints) == 0.0
 
 
 def test_accuracy_and_bad_inputs() -> None:
