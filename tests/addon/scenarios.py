@@ -57,17 +57,6 @@ def _feet_world_m(obj, action, foot_bones: list[str], units_to_m: float):
     return np.stack([zup[..., 0], zup[..., 2], -zup[..., 1]], axis=-1)  # Blender Z up -> Y up
 
 
-def _skate(feet_m, fps: float) -> float:
-    """Foot-skate ratio of two feet (T, 2, 3), through the core's definition (joints 10 and 11)."""
-    import numpy as np
-
-    from mcm_ldm_core.footlock import foot_skate_ratio
-
-    joints = np.zeros((len(feet_m), 22, 3))
-    joints[:, 10], joints[:, 11] = feet_m[:, 0], feet_m[:, 1]
-    return float(foot_skate_ratio(joints, fps))
-
-
 def _fcurve_snapshot(action) -> dict[str, list[float]]:
     return {
         f"{fc.data_path}[{fc.array_index}]": [round(v, 5) for k in fc.keyframe_points for v in k.co]
@@ -132,25 +121,21 @@ def scenario_transfer(out: dict, content: str, style: str, backend: str = "auto"
         {k.co[1] for fc in curves if fc.data_path.startswith('["foot') for k in fc.keyframe_points}
     )
     out["rotation_modes"] = sorted({walker.pose.bones[b].rotation_mode for b in mapped})
-    fps = bpy.context.scene.render.fps / bpy.context.scene.render.fps_base
     feet = ["Toes_L", "Toes_R"]
-    out["skate_content"] = _skate(_feet_world_m(walker, bpy.data.actions["walk"], feet, 1.0), fps)
-    result_feet = _feet_world_m(walker, action, feet, 1.0)
-    out["skate_result"] = _skate(result_feet, fps)
     content_feet = _feet_world_m(walker, bpy.data.actions["walk"], feet, 1.0)
+    result_feet = _feet_world_m(walker, action, feet, 1.0)
     out["travel_content_m"] = float(abs(content_feet[-1, 0, [0, 2]] - content_feet[0, 0, [0, 2]]).sum())
     out["travel_result_m"] = float(abs(result_feet[-1, 0, [0, 2]] - result_feet[0, 0, [0, 2]]).sum())
-    # The metric's own space (DESIGN.md §6: SMPL-22 toes at 20 fps): both actions read back through the add-on's
-    # reading path (evaluated bones -> SMPL-22). A rig's toe bone rests a few cm up, so at the rig's toes few frames
-    # count as contact at all.
+    # Foot skate where DESIGN.md §6 defines it (SMPL-22 toes at 20 fps): both actions read back from the evaluated
+    # armature through the add-on's reading path. At the rig's own toe bones, which rest a few cm up, almost no
+    # frame would count as contact at all.
     from addon import job
-    from mcm_ldm_core.footlock import SKATE_FEET, SKATE_HEIGHT_M, foot_skate_ratio
+    from mcm_ldm_core.evaluation.metrics import foot_contact_share, foot_skate_ratio
 
     for label, measured in (("content", bpy.data.actions["walk"]), ("result", action)):
         joints = job.smpl22_joints(bpy.context, walker, measured, label)[3]
-        out[f"skate_smpl_{label}"] = float(foot_skate_ratio(joints))
-        low = joints[:, list(SKATE_FEET), 1] < SKATE_HEIGHT_M
-        out[f"contact_smpl_{label}"] = float((low[:-1] & low[1:]).mean())  # the share of frames the metric judges
+        out[f"skate_{label}"] = foot_skate_ratio(joints)
+        out[f"contact_{label}"] = foot_contact_share(joints)
     # The same transfer through the numpy path (retarget's BVH I/O, no Blender): the add-on's rig I/O adds nothing.
     from mcm_ldm_core.pipeline import transfer
     from retarget.bvh import read_bvh
@@ -160,9 +145,8 @@ def scenario_transfer(out: dict, content: str, style: str, backend: str = "auto"
     content_joints, joint_map = bvh_to_smpl22(clip, units_to_m=0.01)
     style_joints, _ = bvh_to_smpl22(read_bvh(style), units_to_m=0.01)
     reference = transfer(content_joints, style_joints, guidance=2.5, backend_name=backend)
-    positions = smpl22_to_bvh(reference.joints, clip, units_to_m=0.01, joint_map=joint_map).world_positions() * 0.01
-    toes = [clip.skeleton.names.index(b) for b in feet]
-    out["skate_numpy_path"] = _skate(positions[:, toes], clip.fps)
+    on_rig = smpl22_to_bvh(reference.joints, clip, units_to_m=0.01, joint_map=joint_map)
+    out["skate_numpy_path"] = foot_skate_ratio(bvh_to_smpl22(on_rig, units_to_m=0.01, joint_map=joint_map)[0])
     # A live-guidance update rewrites the same action in place.
     ANIMDATA.assign(walker, action)
     before = _fcurve_snapshot(action)

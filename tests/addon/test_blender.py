@@ -42,7 +42,7 @@ def _check_transfer(out: dict) -> None:
     assert out["contact_values"] == [0.0, 1.0]
     # Trajectory "keep": the result travels as far as the content (the object is turned; world positions used).
     assert out["travel_result_m"] == pytest.approx(out["travel_content_m"], rel=0.05)
-    # The result read back from Blender skates exactly as the same transfer written through numpy BVH I/O does.
+    # The result read back from Blender skates as the same transfer written and read through numpy BVH I/O does.
     assert out["skate_result"] == pytest.approx(out["skate_numpy_path"], abs=0.03)
     assert out["live_result"] == ["FINISHED"]
     assert out["live_same_action"] and out["live_changed_keys"]
@@ -57,10 +57,10 @@ def test_result_feet_skate_no_more_than_the_content(transfer_5_0: dict) -> None:
     """Foot skate (DESIGN.md §6) of the result and of the content, both read back from the evaluated armature and
     measured where the metric is defined: SMPL-22 toes at 20 fps, through the add-on's own reading path."""
     out = transfer_5_0
-    skate_result, skate_content = out["skate_smpl_result"], out["skate_smpl_content"]
+    skate_result, skate_content = out["skate_result"], out["skate_content"]
     assert skate_content > 0.0  # real data is not 0: the measurement sees the content's contacts
     # The feet are on the floor for a fair share of the frames (no skate is trivially no contact).
-    assert out["contact_smpl_result"] >= 0.3 * out["contact_smpl_content"], out
+    assert out["contact_result"] >= 0.3 * out["contact_content"], out
     assert skate_result <= skate_content, f"result skates {skate_result:.3f}, content {skate_content:.3f}"
 
 
