@@ -1,16 +1,19 @@
 """``mcm-ldm bench``: latency per stage and end to end, and batch throughput, for each backend that runs here.
 
 Latency: a 196-frame content clip (the built-in walk, 9.8 s at 20 fps: 4 windows of 64 rows) stylized by a style
-clip with guidance on (2 x 4 = 8 rows per denoiser call), at 50, 20 and 10 DDIM steps. Stages:
+clip with guidance on (2 x 4 = 8 rows per denoiser call; 4 for a guidance-distilled model), at 50, 20 and 10 DDIM
+steps. Stages:
 
 - ``encoders``: features of both clips, VAE encoder + trajectory encoder over the content windows, style encoder;
-- ``denoise``: the DDIM loop (per step: content encoder and denoiser, both guidance halves in one batch);
+- ``denoise``: the DDIM loop (per step: content encoder and denoiser, both guidance halves in one batch, or one pass
+  of a guidance-distilled model);
 - ``decode``: VAE decoder, window blending, joint recovery and foot lock;
 - ``retarget_io``: the joints retargeted onto a BVH skeleton (rotations by IK) and written to a BVH file;
 - ``e2e``: the sum of the four, from joints in to a BVH file out.
 
 Throughput: pairs per second when B pairs (the same 196-frame content and style, B = 8 and 32) share one batch per
-network call (``B x 4`` windows, x2 for guidance), at ``--throughput-steps`` (default 10, the preview setting).
+network call (``B x 4`` windows, x2 for guidance unless distilled), at ``--throughput-steps`` (default 10, the
+preview setting).
 
 Every figure is the median of ``--repeats`` runs after ``--warmup`` runs (wall time; ``cpu`` is the process's CPU
 time for the 50-step run, which stays meaningful on a loaded machine). Backends: ``onnx_cpu``, ``torch_cpu``, and
@@ -44,7 +47,14 @@ from .diffusion import ddim_sample, scaled_linear_alphas_cumprod
 from .files import write_atomically
 from .model_files import ModelFolder
 from .motion import FPS, features_from_joints, joints_from_features
-from .pipeline import TRAJECTORY_DIMS, StyleTransferSession, blend_windows, crop_windows, window_starts
+from .pipeline import (
+    TRAJECTORY_DIMS,
+    StyleTransferSession,
+    blend_windows,
+    crop_windows,
+    guided_eps_fn,
+    window_starts,
+)
 from .runtime.backend import Backend, BackendError, load_backend
 from .smpl_bvh import smpl22_clip
 
@@ -129,20 +139,10 @@ def batched_transfer(backend: Backend, model: ModelFolder, content: np.ndarray, 
     style_windows = crop_windows(style_rows, window_starts(len(style_rows), window), window)
     embedding = backend.embed_style(np.concatenate([style_windows] * pairs)).reshape(pairs, len(style_windows), -1)
     embedding = embedding.mean(axis=1) / np.linalg.norm(embedding.mean(axis=1), axis=1, keepdims=True)  # (P, E)
-    rows = len(windows)
     rng = np.random.default_rng(0)
     z_content = (mu + np.exp(0.5 * logvar) * rng.standard_normal(mu.shape)).astype(np.float32)
-    doubled = {
-        "z_content": np.concatenate([z_content, z_content]),
-        "style": np.concatenate([np.repeat(embedding, len(starts), axis=0), np.zeros((rows, embedding.shape[1]))]),
-        "trajectory_emb": np.concatenate([trajectory_emb, trajectory_emb]),
-    }
-    doubled["style"] = doubled["style"].astype(np.float32)
-
-    def eps_fn(z_t: np.ndarray, t: int) -> np.ndarray:
-        z = z_t.astype(np.float32)
-        eps = backend.predict_noise(np.concatenate([z, z]), np.full(2 * rows, t, dtype=np.int64), **doubled)
-        return GUIDANCE * eps[:rows] + (1.0 - GUIDANCE) * eps[rows:]
+    style = np.repeat(embedding, len(starts), axis=0).astype(np.float32)  # (P K, E)
+    eps_fn = guided_eps_fn(backend, model.config.denoiser.guidance_input, z_content, style, trajectory_emb, GUIDANCE)
 
     cfg = model.config.diffusion
     alphas = scaled_linear_alphas_cumprod(cfg.train_steps, cfg.beta_start, cfg.beta_end)

@@ -71,6 +71,9 @@ class DenoiserConfig:
     # Ablation switches (both true in every shipped model):
     style_remover: bool = True  # false: content tokens from the raw content latent (no InstanceNorm, no transformer)
     trajectory_condition: bool = True  # false: no trajectory encoder; the MLP branches see the timestep only
+    # true (a guidance-distilled student): the denoiser takes the guidance scale w as an input and predicts the
+    # guided noise in one pass; sampling then makes one call per step instead of the two halves of CFG.
+    guidance_input: bool = False
 
 
 @dataclass
@@ -81,6 +84,24 @@ class DiffusionConfig:
     sample_steps: int = 50
     guidance: float = 2.5
     style_dropout: float = 0.25  # probability of the null (zero) style in training
+
+
+@dataclass
+class DistillConfig:
+    """Guidance distillation (Meng et al. 2023, stage 1): a student with ``guidance_input`` learns the teacher's
+    guided noise w * eps(cond) + (1 - w) * eps(uncond) for w drawn in [0, ``guidance_max``].
+
+    The teacher is a model folder (``"default"``: the shipped model) with the same VAE, style encoder, window and
+    diffusion; its VAE and style encoder are used frozen. The student's blocks start as copies of the teacher
+    blocks ``teacher_blocks`` (in order), its content-encoder layers as copies of ``teacher_content_layers``; the
+    rest of the student (timestep embedder, trajectory encoder, projections, final layer) copies the teacher where
+    shapes match. The trajectory encoder stays frozen.
+    """
+
+    teacher: str = "default"
+    teacher_blocks: list[int] = field(default_factory=list)
+    teacher_content_layers: list[int] = field(default_factory=list)
+    guidance_max: float = 6.0
 
 
 @dataclass
@@ -112,6 +133,8 @@ class ModelConfig:
     train_vae: TrainConfig = field(default_factory=TrainConfig)
     train_style: TrainConfig = field(default_factory=TrainConfig)
     train_ldm: TrainConfig = field(default_factory=TrainConfig)
+    distill: DistillConfig = field(default_factory=DistillConfig)
+    train_distill: TrainConfig = field(default_factory=TrainConfig)
     paired_fraction: float = 0.5  # share of LDM batches paired through the labels (DESIGN.md §4)
 
     @property
@@ -181,4 +204,6 @@ def _toml_value(value: Any) -> str:
         return '"' + value.replace("\\", "\\\\").replace('"', '\\"') + '"'
     if isinstance(value, (int, float)):
         return repr(value)
+    if isinstance(value, list):
+        return "[" + ", ".join(_toml_value(v) for v in value) + "]"
     raise ConfigError(f"cannot write {value!r} to TOML")

@@ -22,6 +22,9 @@ from mcm_ldm_core.motion import ROOT_LINEAR_VELOCITY, ROOT_YAW_VELOCITY
 TRAJECTORY_DIM = ROOT_LINEAR_VELOCITY.stop - ROOT_YAW_VELOCITY.start  # root yaw velocity + x/z velocity (dims 0..2)
 TOKEN_INIT_STD = 0.02  # learned positional embeddings and tokens (ViT/BERT)
 MAX_PERIOD = 10_000.0  # longest period of the sinusoidal timestep features (Transformer/DDPM)
+# The guidance scale w (0..6 in practice) is multiplied by this before its sinusoidal features, so that it spans
+# about as many periods of those features as the timesteps (0..999) do.
+GUIDANCE_FEATURE_SCALE = 100.0
 
 
 def modulate(x: Tensor, shift: Tensor, scale: Tensor) -> Tensor:
@@ -231,19 +234,34 @@ class StyleEncoder(nn.Module):
 
 
 class TimestepEmbedder(nn.Module):
-    """Diffusion steps (B,) -> vectors (B, D): sinusoidal features (cos, sin) followed by an MLP (DiT)."""
+    """Diffusion steps (B,) -> vectors (B, D): sinusoidal features (cos, sin) of ``input_scale * t`` followed by an
+    MLP (DiT)."""
 
-    def __init__(self, d_model: int):
+    def __init__(self, d_model: int, input_scale: float = 1.0):
         super().__init__()
         half = d_model // 2
         frequencies = torch.exp(-math.log(MAX_PERIOD) * torch.arange(half, dtype=torch.float32) / half)
         self.register_buffer("frequencies", frequencies, persistent=False)  # (D/2,)
+        self.input_scale = input_scale
         self.mlp = nn.Sequential(nn.Linear(2 * half, d_model), nn.SiLU(), nn.Linear(d_model, d_model))
 
     def forward(self, t: Tensor) -> Tensor:
-        """Integer steps t (B,) -> (B, D)."""
-        args = t[:, None].to(self.frequencies.dtype) * self.frequencies[None]  # (B, D/2)
+        """Steps t (B,) (integers, or floats for a subclass) -> (B, D)."""
+        args = (self.input_scale * t[:, None]).to(self.frequencies.dtype) * self.frequencies[None]  # (B, D/2)
         return self.mlp(torch.cat([torch.cos(args), torch.sin(args)], dim=-1))  # (B, D)
+
+
+class GuidanceEmbedder(TimestepEmbedder):
+    """Guidance scales w (B,) float -> vectors (B, D): the timestep embedder's features of
+    ``GUIDANCE_FEATURE_SCALE * w``; its MLP's last layer starts at zero (a student initialised from a teacher starts
+    as the teacher)."""
+
+    def __init__(self, d_model: int):
+        super().__init__(d_model, input_scale=GUIDANCE_FEATURE_SCALE)
+
+    def zero_output(self) -> None:
+        nn.init.zeros_(self.mlp[-1].weight)
+        nn.init.zeros_(self.mlp[-1].bias)
 
 
 class ContentEncoder(nn.Module):
@@ -345,6 +363,8 @@ class Denoiser(nn.Module):
 
     Per block: c_attn = style_proj(style) + t_emb, c_mlp = trajectory_emb + t_emb; the final layer is modulated by
     t_emb + style_proj(style) + trajectory_emb and reads the N latent-token positions. The null style is zeros.
+    With ``cfg.guidance_input`` (a guidance-distilled student) the guidance embedding g_emb of the scale w is added
+    to the style condition: c_attn = style_proj(style) + g_emb + t_emb, and the same in the final layer's.
     """
 
     def __init__(self, cfg: DenoiserConfig, latent_dim: int, latent_tokens: int, style_dim: int):
@@ -357,6 +377,7 @@ class Denoiser(nn.Module):
             [DenoiserBlock(cfg.d_model, cfg.heads, cfg.mlp_ratio, cfg.dropout) for _ in range(cfg.blocks)]
         )
         self.final_layer = FinalLayer(cfg.d_model, latent_dim)
+        self.guidance_embedder = GuidanceEmbedder(cfg.d_model) if cfg.guidance_input else None
         self.initialize_weights()
 
     def initialize_weights(self) -> None:
@@ -382,15 +403,28 @@ class Denoiser(nn.Module):
         nn.init.zeros_(self.final_layer.modulation[-1].bias)
         nn.init.zeros_(self.final_layer.linear.weight)
         nn.init.zeros_(self.final_layer.linear.bias)
+        if self.guidance_embedder is not None:
+            self.guidance_embedder.zero_output()
 
-    def forward(self, z_t: Tensor, content: Tensor, t_emb: Tensor, style: Tensor, trajectory_emb: Tensor) -> Tensor:
+    def style_condition(self, style: Tensor, guidance: Tensor | None) -> Tensor:
+        """style_proj(style) (+ g_emb(w) with ``guidance_input``): (B, E), w (B,) -> (B, D)."""
+        style_emb = self.style_proj(style)  # (B, D)
+        if self.guidance_embedder is None:
+            return style_emb
+        if guidance is None:
+            raise ValueError("this denoiser takes the guidance scale as an input (guidance_input): pass guidance")
+        return style_emb + self.guidance_embedder(guidance)
+
+    def forward(self, z_t: Tensor, content: Tensor, t_emb: Tensor, style: Tensor, trajectory_emb: Tensor,
+                guidance: Tensor | None = None) -> Tensor:  # fmt: skip
         """Predicted noise (B, N, L).
 
         z_t: noisy latent (B, N, L); content: content tokens (B, C, D); t_emb: timestep embedding (B, D);
-        style: style embedding (B, E), zeros for the null style; trajectory_emb: (B, D).
+        style: style embedding (B, E), zeros for the null style; trajectory_emb: (B, D); guidance: scales w (B,)
+        float, only (and always) with ``guidance_input``.
         """
         x = torch.cat([content, self.input_proj(z_t)], dim=1) + self.pos_embed  # (B, C + N, D)
-        style_emb = self.style_proj(style)  # (B, D)
+        style_emb = self.style_condition(style, guidance)  # (B, D)
         c_attn = style_emb + t_emb  # (B, D)
         c_mlp = trajectory_emb + t_emb  # (B, D)
         for block in self.blocks:
@@ -419,12 +453,15 @@ class MCMLDM(nn.Module):
             return trajectory.new_zeros(trajectory.shape[0], self.d_model)
         return self.trajectory_encoder(trajectory)
 
-    def predict_noise(self, z_t: Tensor, t: Tensor, z_content: Tensor, style: Tensor, trajectory_emb: Tensor) -> Tensor:
-        """z_t (B, N, L), t (B,) int64, z_content (B, N, L), style (B, E), trajectory_emb (B, D) -> eps (B, N, L)."""
+    def predict_noise(self, z_t: Tensor, t: Tensor, z_content: Tensor, style: Tensor, trajectory_emb: Tensor,
+                      guidance: Tensor | None = None) -> Tensor:  # fmt: skip
+        """z_t (B, N, L), t (B,) int64, z_content (B, N, L), style (B, E), trajectory_emb (B, D) -> eps (B, N, L);
+        ``guidance`` (B,) float: the scales w of a ``guidance_input`` model (which then predicts the guided eps)."""
         t_emb = self.t_embedder(t)  # (B, D)
         content = self.content_encoder(z_content, t_emb)  # (B, C, D)
-        return self.denoiser(z_t, content, t_emb, style, trajectory_emb)
+        return self.denoiser(z_t, content, t_emb, style, trajectory_emb, guidance)
 
-    def forward(self, z_t: Tensor, t: Tensor, z_content: Tensor, style: Tensor, trajectory: Tensor) -> Tensor:
+    def forward(self, z_t: Tensor, t: Tensor, z_content: Tensor, style: Tensor, trajectory: Tensor,
+                guidance: Tensor | None = None) -> Tensor:  # fmt: skip
         """z_t (B, N, L), t (B,) int64, z_content (B, N, L), style (B, E), trajectory (B, W, 3) -> eps (B, N, L)."""
-        return self.predict_noise(z_t, t, z_content, style, self.encode_trajectory(trajectory))
+        return self.predict_noise(z_t, t, z_content, style, self.encode_trajectory(trajectory), guidance)

@@ -14,6 +14,10 @@ file                    inputs -> outputs (B = batch, W = ``config.window``)    
 ``denoiser.onnx``       z_t, t, content, style, trajectory_emb -> eps (B, N, L)     ``ldm.safetensors``
 ======================  ==========================================================  ===================
 
+A guidance-distilled model (``denoiser.guidance_input``) has five graphs: its ``denoiser.onnx`` includes the content
+encoder (inputs z_t, t, z_content, style, trajectory_emb and ``guidance`` (B,) float32, the guidance scales w; its
+``eps`` is the guided noise), since its one pass per step has no guidance halves to share content tokens.
+
 The batch axis is dynamic; the time axis is fixed by the window (64 frames for the shipped model: the learned
 positional embeddings have one row per window position), so longer clips are cut into windows by the pipeline.
 The content encoder (StyleRemover) gets its own graph because its output depends only on the content latent and
@@ -145,19 +149,22 @@ def _example_inputs(folder: ModelFolder, torch) -> dict[str, dict[str, object]]:
     batch, window, tokens, latent = 2, cfg.window, cfg.latent_tokens, cfg.vae.latent_dim
     d_model, embed = cfg.denoiser.d_model, cfg.style.embed_dim
     steps = torch.tensor([999, 0], dtype=torch.int64)
+    z_t, style = torch.randn(batch, tokens, latent), torch.randn(batch, embed)
+    trajectory_emb = torch.randn(batch, d_model)
+    if cfg.denoiser.guidance_input:  # GuidedDenoiserGraph: the graph encodes the content itself
+        z_content, guidance = torch.randn(batch, tokens, latent), torch.tensor([2.5, 0.0])
+        denoiser = {"z_t": z_t, "t": steps, "z_content": z_content, "style": style, "trajectory_emb": trajectory_emb,
+                    "guidance": guidance}  # fmt: skip
+    else:
+        content = torch.randn(batch, cfg.denoiser.content_tokens, d_model)
+        denoiser = {"z_t": z_t, "t": steps, "content": content, "style": style, "trajectory_emb": trajectory_emb}
     return {
         "vae_encoder": {"features": torch.randn(batch, window, cfg.vae.feature_dim)},
         "vae_decoder": {"z": torch.randn(batch, tokens, latent)},
         "style_encoder": {"features": torch.randn(batch, window, cfg.style.feature_dim)},
         "trajectory_encoder": {"trajectory": torch.randn(batch, window, 3)},
         "content_encoder": {"z_content": torch.randn(batch, tokens, latent), "t": steps},
-        "denoiser": {
-            "z_t": torch.randn(batch, tokens, latent),
-            "t": steps,
-            "content": torch.randn(batch, cfg.denoiser.content_tokens, d_model),
-            "style": torch.randn(batch, embed),
-            "trajectory_emb": torch.randn(batch, d_model),
-        },
+        "denoiser": denoiser,
     }
 
 
@@ -245,4 +252,6 @@ def export_onnx(model: str | Path | None, out_dir: str | Path,
         path = out_dir / ONNX_FILES[graph_name]
         write_atomically(path, lambda tmp, graph=graph: _write_checked(graph, tmp))
         written.append(path)
+    for graph_name in set(ONNX_FILES) - set(modules):  # e.g. a content encoder left by an earlier export
+        (out_dir / ONNX_FILES[graph_name]).unlink(missing_ok=True)
     return written

@@ -10,6 +10,9 @@ The traced forwards differ from :mod:`mcm_ldm_core.networks` only in how they ar
 - the denoiser's last block computes attention queries, the MLP and the residuals for the N latent-token positions
   only: the C content positions of the last block are never read (the final layer reads the latent tokens).
 
+A guidance-distilled model's denoiser graph (`GuidedDenoiserGraph`) includes its content encoder and takes the
+guidance scales as one more input.
+
 Each wrapper holds its network as ``self.net``, so the graph's initializers are named ``net.<state-dict key>``.
 Needs torch (export only).
 """
@@ -108,10 +111,10 @@ def denoiser_block(block: DenoiserBlock, x: Tensor, c_attn: Tensor, c_mlp: Tenso
 
 
 def predicted_noise(net: Denoiser, z_t: Tensor, content: Tensor, t_emb: Tensor, style: Tensor,
-                    trajectory_emb: Tensor) -> Tensor:  # fmt: skip
+                    trajectory_emb: Tensor, guidance: Tensor | None = None) -> Tensor:  # fmt: skip
     """`Denoiser.forward` (same arguments and result), the last block reduced to the latent-token positions."""
     x = torch.cat([content, net.input_proj(z_t)], dim=1) + net.pos_embed
-    style_emb = net.style_proj(style)
+    style_emb = net.style_condition(style, guidance)
     c_attn, c_mlp = style_emb + t_emb, trajectory_emb + t_emb
     last = len(net.blocks) - 1
     for k, block in enumerate(net.blocks):
@@ -155,6 +158,17 @@ class DenoiserGraph(_Wrapper):
         return predicted_noise(self.net.denoiser, z_t, content, self.net.t_embedder(t), style, trajectory_emb)
 
 
+class GuidedDenoiserGraph(_Wrapper):
+    """The content encoder and denoiser of a guidance-input model in one graph (one pass per step: no guidance
+    halves share the content tokens), with the guidance scales w (B,) float32 as one more input."""
+
+    def forward(self, z_t: Tensor, t: Tensor, z_content: Tensor, style: Tensor, trajectory_emb: Tensor,
+                guidance: Tensor) -> Tensor:  # fmt: skip
+        t_emb = self.net.t_embedder(t)
+        content = self.net.content_encoder(z_content, t_emb)
+        return predicted_noise(self.net.denoiser, z_t, content, t_emb, style, trajectory_emb, guidance)
+
+
 def graph_modules(vae: MotionVAE, style: StyleEncoder, ldm: MCMLDM) -> dict[str, nn.Module]:
     """Graph name -> the module to trace (eval mode), on copies of the networks with fused attention."""
     vae, style, ldm = (with_fused_attention(net) for net in (vae, style, ldm))
@@ -163,7 +177,9 @@ def graph_modules(vae: MotionVAE, style: StyleEncoder, ldm: MCMLDM) -> dict[str,
         "vae_decoder": VAEDecoderGraph(vae),
         "style_encoder": StyleEncoderGraph(style),
         "trajectory_encoder": TrajectoryEncoderGraph(ldm),
-        "content_encoder": ContentEncoderGraph(ldm),
-        "denoiser": DenoiserGraph(ldm),
     }
+    if ldm.denoiser.guidance_embedder is None:
+        modules.update(content_encoder=ContentEncoderGraph(ldm), denoiser=DenoiserGraph(ldm))
+    else:  # a guidance-distilled model: the content encoder inside the denoiser graph
+        modules["denoiser"] = GuidedDenoiserGraph(ldm)
     return {name: module.eval() for name, module in modules.items()}

@@ -7,10 +7,11 @@ the origin facing +Z, floor at 0); the output joints are put back into the conte
 Any content length: the features are cut into windows of ``config.window`` rows overlapping by
 ``WINDOW_OVERLAP`` (a clip shorter than one window is padded by repeating its last row, then cropped). All windows
 are denoised together (one ``predict_noise`` call per step for every window and both halves of classifier-free
-guidance), decoded, and blended in feature space with linear cross-fades whose weights sum to one, so the blend is
-continuous; the blend is then lightly smoothed over time (``DECODE_SMOOTHING_FRAMES``). The global root path is
-recovered by integrating the blended root velocities over the whole clip (``joints_from_features`` on the full
-sequence), so there are no seams in the trajectory either. The recovered joints get SMPL-22's exact bone lengths
+guidance, or one half for a guidance-distilled model, which predicts the guided noise itself: `guided_eps_fn`),
+decoded, and blended in feature space with linear cross-fades whose weights sum to one, so the blend is continuous;
+the blend is then lightly smoothed over time (``DECODE_SMOOTHING_FRAMES``). The global root path is recovered by
+integrating the blended root velocities over the whole clip (``joints_from_features`` on the full sequence), so
+there are no seams in the trajectory either. The recovered joints get SMPL-22's exact bone lengths
 (:func:`with_skeleton_lengths`) before foot lock, so that pinned feet stay pinned on any rig.
 
 Trajectory ``"keep"`` copies the content's root yaw velocity, root x/z velocity (dims 0..2, exactly the
@@ -34,7 +35,7 @@ import numpy as np
 
 from retarget import smpl22
 
-from .diffusion import ddim_sample, guided, scaled_linear_alphas_cumprod
+from .diffusion import EpsFn, ddim_sample, guided, scaled_linear_alphas_cumprod
 from .footlock import lock_feet
 from .model_files import ModelFolder
 from .motion import (
@@ -359,7 +360,8 @@ class StyleTransferSession:
         draws = np.stack([rng.standard_normal((2, tokens, latent_dim)) for _ in range(num_windows)])
         z_content = (content.mu + np.exp(0.5 * content.logvar) * draws[:, 0]).astype(np.float32)
         style = np.broadcast_to(self._style, (num_windows, len(self._style))).astype(np.float32)
-        eps_fn = self._eps_fn(z_content, style, content.trajectory_emb, guidance)
+        eps_fn = guided_eps_fn(self.backend, cfg.denoiser.guidance_input, z_content, style, content.trajectory_emb,
+                               guidance)  # fmt: skip
         alphas_cumprod = scaled_linear_alphas_cumprod(cfg.diffusion.train_steps, cfg.diffusion.beta_start,
                                                       cfg.diffusion.beta_end)  # fmt: skip
         z0 = ddim_sample(eps_fn, draws[:, 1], alphas_cumprod, steps, callback=progress)
@@ -382,29 +384,45 @@ class StyleTransferSession:
         seconds["total"] = seconds["prepare"] + seconds["denoise"] + seconds["decode"]
         return TransferResult(features=features, joints=joints.astype(np.float32), contacts=contacts, seconds=seconds)
 
-    def _eps_fn(self, z_content: np.ndarray, style: np.ndarray, trajectory_emb: np.ndarray, guidance: float):
-        """eps(z_t, t) for all windows: conditional only at guidance 1, else both CFG halves in one batch."""
-        batch = len(z_content)
-        if guidance == 1.0:
 
-            def eps_fn(z_t: np.ndarray, t: int) -> np.ndarray:
-                timesteps = np.full(batch, t, dtype=np.int64)
-                return self.backend.predict_noise(z_t.astype(np.float32), timesteps, z_content, style, trajectory_emb)
+def guided_eps_fn(backend: Backend, guidance_input: bool, z_content: np.ndarray, style: np.ndarray,
+                  trajectory_emb: np.ndarray, guidance: float) -> EpsFn:  # fmt: skip
+    """The guided eps(z_t, t) of B windows (z_content (B, N, L), style (B, E), trajectory_emb (B, D)).
 
-            return eps_fn
+    A ``guidance_input`` model (a guidance-distilled student) predicts the guided noise itself: one call per step
+    with w = ``guidance`` for every row. Otherwise classifier-free guidance: the conditional prediction alone at
+    guidance 1, else both halves (style, and the null style: zeros) in one batched call.
+    """
+    batch = len(z_content)
+    if guidance_input:
+        scales = np.full(batch, guidance, dtype=np.float32)
 
-        doubled_content = np.concatenate([z_content, z_content])
-        doubled_style = np.concatenate([style, np.zeros_like(style)])  # the null style: zeros
-        doubled_trajectory = np.concatenate([trajectory_emb, trajectory_emb])
+        def distilled_eps_fn(z_t: np.ndarray, t: int) -> np.ndarray:
+            timesteps = np.full(batch, t, dtype=np.int64)
+            return backend.predict_noise(z_t.astype(np.float32), timesteps, z_content, style, trajectory_emb,
+                                         guidance=scales)  # fmt: skip
 
-        def eps_cond_uncond(z_t: np.ndarray, t: int) -> tuple[np.ndarray, np.ndarray]:
-            z = z_t.astype(np.float32)
-            timesteps = np.full(2 * batch, t, dtype=np.int64)
-            eps = self.backend.predict_noise(np.concatenate([z, z]), timesteps, doubled_content, doubled_style,
-                                             doubled_trajectory)  # fmt: skip
-            return eps[:batch], eps[batch:]
+        return distilled_eps_fn
+    if guidance == 1.0:
 
-        return guided(eps_cond_uncond, guidance)
+        def eps_fn(z_t: np.ndarray, t: int) -> np.ndarray:
+            timesteps = np.full(batch, t, dtype=np.int64)
+            return backend.predict_noise(z_t.astype(np.float32), timesteps, z_content, style, trajectory_emb)
+
+        return eps_fn
+
+    doubled_content = np.concatenate([z_content, z_content])
+    doubled_style = np.concatenate([style, np.zeros_like(style)])  # the null style: zeros
+    doubled_trajectory = np.concatenate([trajectory_emb, trajectory_emb])
+
+    def eps_cond_uncond(z_t: np.ndarray, t: int) -> tuple[np.ndarray, np.ndarray]:
+        z = z_t.astype(np.float32)
+        timesteps = np.full(2 * batch, t, dtype=np.int64)
+        eps = backend.predict_noise(np.concatenate([z, z]), timesteps, doubled_content, doubled_style,
+                                    doubled_trajectory)  # fmt: skip
+        return eps[:batch], eps[batch:]
+
+    return guided(eps_cond_uncond, guidance)
 
 
 Transfer = StyleTransferSession

@@ -45,10 +45,28 @@ class Backend(Protocol):
         ...
 
     def predict_noise(
-        self, z_t: np.ndarray, t: np.ndarray, z_content: np.ndarray, style: np.ndarray, trajectory_emb: np.ndarray
+        self,
+        z_t: np.ndarray,
+        t: np.ndarray,
+        z_content: np.ndarray,
+        style: np.ndarray,
+        trajectory_emb: np.ndarray,
+        guidance: np.ndarray | None = None,
     ) -> np.ndarray:
-        """Denoiser: z_t (B, N, L), t (B,) int64, z_content (B, N, L), style (B, E), trajectory_emb (B, D) -> eps."""
+        """Denoiser: z_t (B, N, L), t (B,) int64, z_content (B, N, L), style (B, E), trajectory_emb (B, D) -> eps.
+
+        ``guidance`` (B,) float32: the guidance scales w, given exactly when the model has
+        ``denoiser.guidance_input`` (a guidance-distilled student; eps is then the guided noise); a ValueError
+        when given to a model without it or left out for one with it."""
         ...
+
+
+def check_guidance_argument(guidance_input: bool, guidance: np.ndarray | None) -> None:
+    """The ValueError of `Backend.predict_noise` when ``guidance`` is given to the wrong kind of model."""
+    if guidance_input and guidance is None:
+        raise ValueError("this model takes the guidance scale as an input (guidance_input): pass guidance")
+    if not guidance_input and guidance is not None:
+        raise ValueError("this model has no guidance input: combine its conditional and null-style predictions")
 
 
 def _torch_sees_cuda() -> bool:

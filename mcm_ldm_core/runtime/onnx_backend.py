@@ -13,8 +13,9 @@ from pathlib import Path
 
 import numpy as np
 
+from ..config import ModelConfig
 from ..model_files import ModelFolder, ModelNotFoundError
-from .backend import BackendError
+from .backend import BackendError, check_guidance_argument
 
 ONNX_FILES = {
     "vae_encoder": "vae_encoder.onnx",
@@ -36,9 +37,18 @@ def safetensors_header_digest(path: Path) -> str:
         return hashlib.sha256(file.read(length)).hexdigest()
 
 
+def graph_names(config: ModelConfig) -> list[str]:
+    """The graphs of a model (keys of `ONNX_FILES`): all six, except for a guidance-input model, whose one pass per
+    step has no guidance halves to share a content encoding between: its denoiser graph includes the content
+    encoder (one call per step instead of two)."""
+    return [name for name in ONNX_FILES if not (config.denoiser.guidance_input and name == "content_encoder")]
+
+
 def has_onnx_files(folder: ModelFolder) -> bool:
-    """Whether ``folder`` holds every exported graph."""
-    return folder.path is not None and all((folder.path / name).is_file() for name in ONNX_FILES.values())
+    """Whether ``folder`` holds every exported graph of its model."""
+    return folder.path is not None and all(
+        (folder.path / ONNX_FILES[name]).is_file() for name in graph_names(folder.config)
+    )
 
 
 def session_options(threads: int | None):  # -> onnxruntime.SessionOptions
@@ -79,9 +89,10 @@ class OnnxBackend:
             )
         assert folder.path is not None
         options = session_options(threads)
+        self.guidance_input = folder.config.denoiser.guidance_input
         self._sessions = {}
-        for graph, file_name in ONNX_FILES.items():
-            path = folder.path / file_name
+        for graph in graph_names(folder.config):
+            path = folder.path / ONNX_FILES[graph]
             try:
                 self._sessions[graph] = ort.InferenceSession(str(path), options, providers=["CPUExecutionProvider"])
             except Exception as error:  # onnxruntime raises its own exception types for broken graphs or weights
@@ -120,12 +131,22 @@ class OnnxBackend:
         return self._run("content_encoder", z_content=z_content, t=t)[0]
 
     def predict_noise(
-        self, z_t: np.ndarray, t: np.ndarray, z_content: np.ndarray, style: np.ndarray, trajectory_emb: np.ndarray
+        self,
+        z_t: np.ndarray,
+        t: np.ndarray,
+        z_content: np.ndarray,
+        style: np.ndarray,
+        trajectory_emb: np.ndarray,
+        guidance: np.ndarray | None = None,
     ) -> np.ndarray:
+        check_guidance_argument(self.guidance_input, guidance)
         t = np.ascontiguousarray(t, dtype=np.int64)
-        content = self.content_tokens(z_content, t)
-        return self._run("denoiser", z_t=_float32(z_t), t=t, content=content, style=_float32(style),
-                         trajectory_emb=_float32(trajectory_emb))[0]  # fmt: skip
+        inputs = {"z_t": _float32(z_t), "t": t, "style": _float32(style), "trajectory_emb": _float32(trajectory_emb)}
+        if guidance is None:
+            inputs["content"] = self.content_tokens(z_content, t)
+        else:  # the guided denoiser graph encodes the content itself
+            inputs.update(z_content=_float32(z_content), guidance=_float32(guidance))
+        return self._run("denoiser", **inputs)[0]
 
 
 def _check_weights(session, path: Path) -> None:  # session: onnxruntime.InferenceSession

@@ -16,7 +16,7 @@ from ..model_files import (
     ModelFolder,
     ModelNotFoundError,
 )
-from .backend import BackendError
+from .backend import BackendError, check_guidance_argument
 
 try:
     import torch
@@ -68,6 +68,7 @@ class TorchBackend:
         self.style = _load_weights(StyleEncoder(cfg.style, window=cfg.window),
                                    folder.weight_path(STYLE_WEIGHTS_FILE), self.device)  # fmt: skip
         self.ldm = _load_weights(MCMLDM(cfg), folder.weight_path(LDM_WEIGHTS_FILE), self.device)
+        self.guidance_input = cfg.denoiser.guidance_input
 
     def _tensor(self, array: np.ndarray, dtype: torch.dtype = torch.float32) -> torch.Tensor:
         return torch.as_tensor(np.ascontiguousarray(array), dtype=dtype, device=self.device)
@@ -94,8 +95,15 @@ class TorchBackend:
             return self._numpy(self.ldm.encode_trajectory(self._tensor(trajectory)))
 
     def predict_noise(
-        self, z_t: np.ndarray, t: np.ndarray, z_content: np.ndarray, style: np.ndarray, trajectory_emb: np.ndarray
+        self,
+        z_t: np.ndarray,
+        t: np.ndarray,
+        z_content: np.ndarray,
+        style: np.ndarray,
+        trajectory_emb: np.ndarray,
+        guidance: np.ndarray | None = None,
     ) -> np.ndarray:
+        check_guidance_argument(self.guidance_input, guidance)
         with torch.inference_mode():
             eps = self.ldm.predict_noise(
                 self._tensor(z_t),
@@ -103,5 +111,6 @@ class TorchBackend:
                 self._tensor(z_content),
                 self._tensor(style),
                 self._tensor(trajectory_emb),
+                None if guidance is None else self._tensor(guidance),
             )
         return self._numpy(eps)

@@ -1,11 +1,14 @@
-"""``mcm-ldm train vae|style|ldm|classifier|baseline``: train one stage into a run folder (torch is imported only
-when it runs).
+"""``mcm-ldm train vae|style|ldm|distill|classifier|baseline``: train one stage into a run folder (torch is
+imported only when it runs).
 
 Train the model's stages in order into the same ``--out``: ``vae``, ``style`` (independent of the VAE), then
 ``ldm`` (needs both). ``--tiny`` trains the ``tiny`` configuration on the first ``TINY_CLIPS`` training clips
-(seconds). The evaluation stages ``classifier`` and ``baseline`` (docs/evaluation.md) train into their own run
-folder with the ``eval`` configuration; the classifiers see only the clips of the configured part (its labels are
-their classes); ``--tiny`` keeps the given configuration and the first ``TINY_CLIPS`` training clips.
+(seconds). ``distill`` (configuration ``distill``) trains a one-pass guidance-distilled student of a finished model
+(the teacher its configuration names) into its own ``--out``, which becomes a complete model folder; with
+``--tiny`` it keeps the given configuration (whose teacher must be a model of that size). The evaluation stages
+``classifier`` and ``baseline`` (docs/evaluation.md) train into their own run folder with the ``eval``
+configuration; the classifiers see only the clips of the configured part (its labels are their classes); ``--tiny``
+keeps the given configuration and the first ``TINY_CLIPS`` training clips.
 """
 
 from __future__ import annotations
@@ -18,25 +21,29 @@ from typing import Any
 
 from . import TrainingError
 
-STAGE_NAMES = ("vae", "style", "ldm", "classifier", "baseline")
+STAGE_NAMES = ("vae", "style", "ldm", "distill", "classifier", "baseline")
 EVAL_STAGE_NAMES = ("classifier", "baseline")  # trained with an evaluation configuration
 DEVICES = ("auto", "cpu", "cuda")
 TINY_CLIPS = 24  # the first training clips: on the Bandai Namco data, two part-1 contents in all their styles
 TINY_CONFIG = "tiny"
+DISTILL_CONFIG = "distill"  # the distill stage's default configuration (a student of the shipped model)
 
 
 def add_train_parser(subparsers: argparse._SubParsersAction) -> None:
     """Register ``train`` (handler: :func:`run_train`)."""
     train = subparsers.add_parser(
-        "train", help="train one stage of the model (vae, style, then ldm) or of the evaluation (classifier, baseline)",
+        "train", help="train one stage of the model (vae, style, then ldm; distill) or of the evaluation "
+                      "(classifier, baseline)",
         description="Train one stage into a run folder (a model folder plus checkpoints and logs). "
                     "Order: vae, style, ldm (the ldm stage needs the other two in the same --out). "
+                    "distill: a one-pass guidance-distilled student of a trained model (configuration: distill). "
                     "classifier and baseline train the evaluation networks (configuration: eval).",
     )  # fmt: skip
     train.add_argument("stage", choices=STAGE_NAMES, help="the stage to train")
     train.add_argument("--config", default=None,
-                       help="configuration name (default, paper, tiny; eval for classifier/baseline) or .toml file "
-                            "(default: default, or eval for the evaluation stages)")  # fmt: skip
+                       help="configuration name (default, paper, tiny; distill; eval for classifier/baseline) or "
+                            ".toml file (default: default; distill for distill; eval for the evaluation "
+                            "stages)")  # fmt: skip
     train.add_argument("--data", type=Path, default=None, help="built data set folder (default: the user cache)")
     train.add_argument("--out", type=Path, required=True, help="run folder, e.g. runs/NAME")
     train.add_argument("--resume", action="store_true", help="continue the stage from its checkpoint in --out")
@@ -101,6 +108,8 @@ def train(
         raise TrainingError(f"unknown stage {stage!r}; known: {', '.join(STAGE_NAMES)}")
     if stage in EVAL_STAGE_NAMES:
         cfg = load_eval_config(config or "eval")
+    elif stage == "distill":  # --tiny keeps the given configuration: its teacher must be a model of that size
+        cfg = load_config(config or DISTILL_CONFIG)
     else:
         cfg = load_config(TINY_CONFIG if tiny else config or "default")
     run = RunFolder(Path(out))

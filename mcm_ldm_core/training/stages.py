@@ -44,9 +44,10 @@ from . import TrainingError
 from .loop import RunFolder, Stage, Validation
 from .windows import ClipWindows
 
-STAGES = ("vae", "style", "ldm")
+STAGES = ("vae", "style", "ldm", "distill")  # distill (.distill): a one-pass student of a trained model
 EVAL_STAGES = ("classifier", "baseline")  # the evaluation networks (.eval_stages), trained with an EvalConfig
-STAGE_INPUTS = {"vae": (), "style": (), "ldm": ("vae", "style"), "classifier": (), "baseline": ()}  # needed weights
+STAGE_INPUTS = {"vae": (), "style": (), "ldm": ("vae", "style"), "distill": (), "classifier": (),
+                "baseline": ()}  # weights needed in the run folder  # fmt: skip
 VALIDATION_SEED = 20240601  # fixed windows / noise of every validation
 EVAL_BATCH = 256  # windows per forward pass in validation and embedding
 
@@ -449,5 +450,9 @@ def build_stage(name: str, cfg: Any, train: ClipWindows, val: ClipWindows, norma
         return StyleStage(cfg, train, val, device)
     if name == "ldm":
         return LDMStage(cfg, train, val, run, device)
+    if name == "distill":
+        from .distill import DistillStage
+
+        return DistillStage(cfg, train, val, normalizer, device)
     raise ValueError(f"unknown stage {name!r}; known: {', '.join(STAGES + EVAL_STAGES)}")
 
