@@ -134,7 +134,8 @@ def _open_session(model: ModelFolder, args: argparse.Namespace) -> StyleTransfer
     except BackendError as error:
         raise CommandError(str(error)) from None
     device = getattr(backend, "device", "cpu")
-    print(f"backend: {backend.name} on {device}", file=sys.stderr)
+    threads = f", {backend.threads} threads" if backend.threads else ""
+    print(f"backend: {backend.name} on {device}{threads}", file=sys.stderr)
     return StyleTransferSession(model, backend)
 
 

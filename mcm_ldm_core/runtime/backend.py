@@ -27,6 +27,7 @@ class BackendError(RuntimeError):
 @runtime_checkable
 class Backend(Protocol):
     name: str
+    threads: int | None  # CPU threads the backend computes with (None on a GPU)
 
     def encode_motion(self, feats: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """VAE encoder: features (B, W, 263) -> mu, logvar (B, N, L)."""

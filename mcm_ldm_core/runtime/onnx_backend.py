@@ -8,7 +8,9 @@ model's window; the batch axis is free.
 from __future__ import annotations
 
 import hashlib
+import os
 import struct
+import time
 from pathlib import Path
 
 import numpy as np
@@ -26,6 +28,8 @@ ONNX_FILES = {
     "denoiser": "denoiser.onnx",
 }
 
+
+SAMPLING_GRAPHS = ("content_encoder", "denoiser")  # the graphs run at every sampling step
 
 WEIGHTS_METADATA_KEY = "mcm_ldm.weights"  # graph metadata: "<safetensors file>:<sha256 of its header>"
 
@@ -51,19 +55,61 @@ def has_onnx_files(folder: ModelFolder) -> bool:
     )
 
 
-def session_options(threads: int | None):  # -> onnxruntime.SessionOptions
-    """Full graph optimisation, sequential execution, ``threads`` intra-op threads (None: onnxruntime's default,
-    one per physical core), and no spin-waiting between kernels: spinning threads burn the cores that Blender, other
-    processes or the next call need (measured on a loaded 2-core machine: 2x slower per call with spinning)."""
+# Thread plan (measured on the 2-core development machine, the student's denoiser, 4 windows per call):
+# 2 threads spinning between kernels 2.5 ms per call, 1 thread 3.8 ms, 2 threads without spinning 4.1 ms; with one
+# core busy elsewhere, 2 spinning threads take 7.8 ms and 1 thread 3.7 ms. So: spin with as many threads as there
+# are idle cores, else one thread.
+IDLE_SAMPLE_S = 0.1  # how long the CPU's idle time is sampled when a backend is created (Linux; 10 ms ticks)
+IDLE_CORE_MARGIN = 0.5  # a core counts as idle when at least half of it is (the sample is coarse: 10 ms ticks)
+MAX_AUTO_THREADS = 4  # the networks' matrices are small: more threads mostly add synchronisation (not measured > 2)
+
+
+def idle_cores() -> float:
+    """How many cores are idle now: the idle share of all CPUs over ``IDLE_SAMPLE_S`` times the core count (Linux,
+    from /proc/stat), else the core count less the 1-minute load average, else (no load average) every core."""
+    cores = os.cpu_count() or 1
+    try:
+        first = _cpu_times()
+        time.sleep(IDLE_SAMPLE_S)
+        second = _cpu_times()
+        busy_and_idle = [b - a for a, b in zip(first, second)]
+        total = sum(busy_and_idle)
+        if total > 0:
+            return cores * (busy_and_idle[3] + busy_and_idle[4]) / total  # idle + iowait
+    except (OSError, ValueError, IndexError):
+        pass
+    try:
+        return max(0.0, cores - os.getloadavg()[0])
+    except (AttributeError, OSError):  # Windows has no load average
+        return float(cores)
+
+
+def _cpu_times() -> list[int]:
+    """The aggregate CPU times of /proc/stat (user, nice, system, idle, iowait, irq, softirq, steal)."""
+    with open("/proc/stat", encoding="ascii") as stat:
+        return [int(value) for value in stat.readline().split()[1:9]]
+
+
+def thread_plan(threads: int | None) -> tuple[int, bool]:
+    """(intra-op threads, spin-wait between kernels): ``threads`` or, for None, one per idle core (at most
+    ``MAX_AUTO_THREADS``, at least one); several threads spin only while that many cores are idle."""
+    idle = idle_cores()
+    if threads is None:
+        threads = max(1, min(MAX_AUTO_THREADS, int(idle + IDLE_CORE_MARGIN)))
+    return threads, threads > 1 and idle + IDLE_CORE_MARGIN >= threads
+
+
+def session_options(threads: int, spin: bool):  # -> onnxruntime.SessionOptions
+    """Full graph optimisation, sequential execution, ``threads`` intra-op threads, spinning between kernels or
+    not (see :func:`thread_plan`)."""
     import onnxruntime as ort
 
     options = ort.SessionOptions()
     options.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
     options.execution_mode = ort.ExecutionMode.ORT_SEQUENTIAL
     options.inter_op_num_threads = 1
-    options.add_session_config_entry("session.intra_op.allow_spinning", "0")
-    if threads is not None:
-        options.intra_op_num_threads = threads
+    options.intra_op_num_threads = threads
+    options.add_session_config_entry("session.intra_op.allow_spinning", "1" if spin else "0")
     options.log_severity_level = 3  # errors only: no notes about unused initializers
     return options
 
@@ -88,11 +134,16 @@ class OnnxBackend:
                 f"`mcm-ldm export onnx --model {folder.path}`, or use --backend torch"
             )
         assert folder.path is not None
-        options = session_options(threads)
+        self.threads, spin = thread_plan(threads)
+        # Only the graphs called back to back in the sampling loop spin: a spinning pool left behind by the
+        # encoders or the decoder would compete with the numpy work that follows them.
+        looped = session_options(self.threads, spin)
+        once = session_options(self.threads, False)
         self.guidance_input = folder.config.denoiser.guidance_input
         self._sessions = {}
         for graph in graph_names(folder.config):
             path = folder.path / ONNX_FILES[graph]
+            options = looped if graph in SAMPLING_GRAPHS else once
             try:
                 self._sessions[graph] = ort.InferenceSession(str(path), options, providers=["CPUExecutionProvider"])
             except Exception as error:  # onnxruntime raises its own exception types for broken graphs or weights

@@ -69,6 +69,7 @@ class TorchBackend:
                                    folder.weight_path(STYLE_WEIGHTS_FILE), self.device)  # fmt: skip
         self.ldm = _load_weights(MCMLDM(cfg), folder.weight_path(LDM_WEIGHTS_FILE), self.device)
         self.guidance_input = cfg.denoiser.guidance_input
+        self.threads = torch.get_num_threads() if self.device.type == "cpu" else None
 
     def _tensor(self, array: np.ndarray, dtype: torch.dtype = torch.float32) -> torch.Tensor:
         return torch.as_tensor(np.ascontiguousarray(array), dtype=dtype, device=self.device)

@@ -21,7 +21,8 @@ from mcm_ldm_core.model_files import (
 )
 from mcm_ldm_core.pipeline import StyleTransferSession
 from mcm_ldm_core.runtime import BackendError, load_backend
-from mcm_ldm_core.runtime.onnx_backend import ONNX_FILES, OnnxBackend, has_onnx_files
+from mcm_ldm_core.runtime import onnx_backend
+from mcm_ldm_core.runtime.onnx_backend import ONNX_FILES, OnnxBackend, has_onnx_files, idle_cores, thread_plan
 from tests.mcm_ldm_core.test_pipeline import make_tiny_model_folder
 
 REPO_ROOT = Path(__file__).resolve().parents[2]
@@ -246,3 +247,25 @@ def test_full_transfer_runs_where_torch_cannot_be_imported(tmp_path: Path) -> No
     assert completed.returncode == 0, completed.stderr
     assert "backend: onnx on cpu" in completed.stderr
     assert out.read_text().startswith("HIERARCHY")
+
+
+@pytest.mark.parametrize(
+    ("idle", "asked", "plan"),
+    [
+        (2.0, None, (2, True)),  # a quiet 2-core machine: both cores, spinning between kernels
+        (1.6, None, (2, True)),
+        (1.1, None, (1, False)),  # one core busy elsewhere: one thread (spinning two would halve the speed)
+        (0.1, None, (1, False)),
+        (15.0, None, (4, True)),  # at most MAX_AUTO_THREADS by default
+        (1.2, 2, (2, False)),  # threads asked for are kept; they spin only while that many cores are idle
+        (1.8, 2, (2, True)),
+        (8.0, 1, (1, False)),
+    ],
+)
+def test_thread_plan_spins_only_on_idle_cores(monkeypatch, idle: float, asked: int | None, plan) -> None:
+    monkeypatch.setattr(onnx_backend, "idle_cores", lambda: idle)
+    assert thread_plan(asked) == plan
+
+
+def test_idle_cores_is_a_share_of_this_machine() -> None:
+    assert 0.0 <= idle_cores() <= (os.cpu_count() or 1)
