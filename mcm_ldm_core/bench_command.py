@@ -71,7 +71,8 @@ def add_bench_parser(subparsers: argparse._SubParsersAction) -> None:
     bench.add_argument("--model", type=Path, default=None, help="model folder (default: the bundled model)")
     bench.add_argument("--backends", default=None,
                        help="comma-separated onnx_cpu,torch_cpu,torch_cuda (default: all that run here)")  # fmt: skip
-    bench.add_argument("--threads", type=int, default=None, help="CPU threads (default: the runtime's choice)")
+    bench.add_argument("--threads", type=int, default=None,
+                       help="CPU threads (default: ONNX one per idle core, torch its own choice)")  # fmt: skip
     bench.add_argument("--repeats", type=int, default=3, help="timed runs per figure; the median is reported")
     bench.add_argument("--warmup", type=int, default=1, help="untimed runs before each figure (default 1)")
     bench.add_argument("--throughput-steps", type=int, default=10, help="DDIM steps for throughput (default 10)")

@@ -294,7 +294,8 @@ def swing_lift(toe_m: np.ndarray, fps: float = FPS) -> np.ndarray:
 
 
 def _solve_leg(joints: np.ndarray, leg: tuple[int, int, int, int], ankle_offset: np.ndarray, toe_offset: np.ndarray,
-               toe_weight: np.ndarray, lift: np.ndarray, forward: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:  # fmt: skip
+               toe_weight: np.ndarray, lift: np.ndarray, forward: np.ndarray
+               ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:  # fmt: skip
     """Knee, ankle and toe ``(T, 3)`` of one leg (hip, knee, ankle, toe joint indices) of ``joints (T, 22, 3)``,
     with the ankle moved by ``ankle_offset + lift`` through the two-bone IK (``forward``: the knee's fallback pole),
     and the toe at ``toe_offset + lift`` where ``toe_weight`` is 1 and carried along with the ankle where it is 0."""

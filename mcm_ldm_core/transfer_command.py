@@ -122,7 +122,8 @@ def add_backend_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--backend", choices=BACKENDS, default="auto",
                         help="auto (default: torch on a CUDA GPU, else ONNX on the CPU), onnx or torch")  # fmt: skip
     parser.add_argument("--device", choices=DEVICES, default="auto", help="auto (default), cpu or cuda")
-    parser.add_argument("--threads", type=int, default=None, help="CPU threads (default: the runtime's choice)")
+    parser.add_argument("--threads", type=int, default=None,
+                        help="CPU threads (default: ONNX one per idle core, torch its own choice)")  # fmt: skip
 
 
 def _open_session(model: ModelFolder, args: argparse.Namespace) -> StyleTransferSession:

@@ -176,8 +176,9 @@ def scenario_undo(out: dict, content: str, style: str) -> None:
                 "walk_keys": _fcurve_snapshot(bpy.data.actions["walk"])}  # fmt: skip
 
     before = state()
-    out["result"] = sorted(bpy.ops.mcm_ldm.transfer_style("EXEC_DEFAULT", True, content_object="walk",
-                                                          content_action="walk", style_action="old", steps=10))  # fmt: skip
+    result = bpy.ops.mcm_ldm.transfer_style("EXEC_DEFAULT", True, content_object="walk", content_action="walk",
+                                            style_action="old", steps=10)  # fmt: skip
+    out["result"] = sorted(result)
     after = state()
     out["after"] = {"actions": after["actions"], "assigned": after["assigned"]}
     bpy.ops.ed.undo()
