@@ -135,10 +135,10 @@ def contact_runs(contact: np.ndarray) -> list[tuple[int, int]]:
     return [(int(a), int(b)) for a, b in zip(edges[::2], edges[1::2])]
 
 
-def _extend_run(points: np.ndarray, start: int, stop: int, limit: float) -> tuple[int, int]:
+def _extend_run(points: np.ndarray, step: np.ndarray, start: int, stop: int, limit: float) -> tuple[int, int]:
     """Grow ``[start, stop)`` over the neighbouring frames of ``points (T, 3)`` that stay below the height ``limit``
-    and move less than ``EXTEND_MAX_STEP_M`` horizontally from the frame before."""
-    step = np.linalg.norm(np.diff(points[:, [0, 2]], axis=0), axis=-1)  # (T-1,): frame t -> t+1
+    and move less than ``EXTEND_MAX_STEP_M`` horizontally from the frame before (``step (T-1,)``: the horizontal
+    distance from frame t to t+1)."""
     while start > 0 and points[start - 1, 1] < limit and step[start - 1] < EXTEND_MAX_STEP_M:
         start -= 1
     while stop < len(points) and points[stop, 1] < limit and step[stop - 1] < EXTEND_MAX_STEP_M:
@@ -181,9 +181,11 @@ def pin_offsets(points: np.ndarray, contact: np.ndarray, hold: tuple[float, floa
     weights = np.zeros(num_frames)
     held = np.zeros(num_frames, dtype=bool)
     step = np.linalg.norm(np.diff(points[:, [0, 2]], axis=0), axis=-1)  # (T-1,): frame t -> t+1
+    beyond = np.arange(1, blend_frames + 1)  # frames past a run's ends, and their fading weights
+    fades = 1.0 - beyond / (blend_frames + 1)
     slowest_step = np.minimum(np.r_[step[:1], step], np.r_[step, step[-1:]]) if num_frames > 1 else np.zeros(1)
     for start, stop in contact_runs(np.asarray(contact, dtype=bool) & (slowest_step <= PIN_MAX_STEP_M)):
-        start, stop = _extend_run(points, start, stop, points[start:stop, 1].min() + release)
+        start, stop = _extend_run(points, step, start, stop, points[start:stop, 1].min() + release)
         pins, hold_weights = [], []
         for a, b in split_by_span(points, start, stop, PIN_MAX_SPAN_M, PIECE_GAP_FRAMES):
             lowest = points[a:b, 1].min()
@@ -202,15 +204,11 @@ def pin_offsets(points: np.ndarray, contact: np.ndarray, hold: tuple[float, floa
                 held[gap] |= gap_weight >= 1.0
             pins.append((b, pin))
             hold_weights.append(hold_weight[-1])
-        first, last = offsets[start].copy(), offsets[stop - 1].copy()
-        for k in range(1, blend_frames + 1):  # beyond the run: its end corrections fade out
-            fade = 1.0 - k / (blend_frames + 1)
-            if start - k >= 0:
-                offsets[start - k] += fade * first
-                weights[start - k] += fade * weights[start]
-            if stop - 1 + k < num_frames:
-                offsets[stop - 1 + k] += fade * last
-                weights[stop - 1 + k] += fade * weights[stop - 1]
+        # Beyond the run: its end corrections fade out.
+        for end, frames in ((start, start - beyond), (stop - 1, stop - 1 + beyond)):
+            inside = (frames >= 0) & (frames < num_frames)
+            offsets[frames[inside]] += fades[inside, None] * offsets[end]
+            weights[frames[inside]] += fades[inside] * weights[end]
     return limit_rate(offsets, held, CORRECTION_MAX_STEP_M), np.minimum(weights, 1.0)
 
 
@@ -219,16 +217,33 @@ def limit_rate(offsets: np.ndarray, held: np.ndarray, max_step_m: float) -> np.n
     (T,)`` is False (held frames keep their offsets): a forward pass limits how fast a correction is let go, a
     backward pass how fast it builds up."""
     out = np.array(offsets, dtype=np.float64)
-    order = list(range(1, len(out))), list(range(len(out) - 2, -1, -1))
-    for frames, neighbour in zip(order, (-1, 1)):
-        for t in frames:
-            if held[t]:
-                continue
-            change = out[t] - out[t + neighbour]
-            size = np.linalg.norm(change)
-            if size > max_step_m:
-                out[t] = out[t + neighbour] + change * (max_step_m / size)
+    held = np.asarray(held, dtype=bool)
+    for step in (1, -1):
+        _limit_pass(out, held, max_step_m, step)
     return out
+
+
+def _limit_pass(out: np.ndarray, held: np.ndarray, max_step_m: float, step: int) -> None:
+    """One pass of :func:`limit_rate` in place: frame t follows frame t - ``step``, in the order of ``step``.
+
+    Only a frame whose change is too large moves, and then the next frame may have to follow it, and so on: each
+    chain of moved frames starts at a frame that is too far from its unmoved neighbour in ``out`` as given. So
+    the chains start where the original changes are too large, and each runs only while frames keep moving.
+    """
+    frames = np.arange(1, len(out)) if step == 1 else np.arange(len(out) - 2, -1, -1)
+    too_far = np.linalg.norm(out[frames] - out[frames - step], axis=-1) > max_step_m
+    end = None  # where the last chain stopped (frames up to it were checked against moved neighbours)
+    for t in frames[too_far & ~held[frames]]:
+        if end is not None and (t - end) * step <= 0:
+            continue
+        while 0 <= t < len(out) and not held[t]:
+            change = out[t] - out[t - step]
+            size = float(np.linalg.norm(change))
+            if size <= max_step_m:
+                break
+            out[t] = out[t - step] + change * (max_step_m / size)
+            t += step
+        end = t
 
 
 def _unit(v: np.ndarray) -> np.ndarray:

@@ -33,14 +33,23 @@ def forward_kinematics(
         )
     world_rot = np.empty_like(rot)
     world_pos = np.empty_like(trans)
-    for j in range(j_count):
-        p = int(parents[j])
-        if p < 0:
-            world_rot[..., j, :] = rot[..., j, :]
-            world_pos[..., j, :] = trans[..., j, :]
-        elif p < j:
-            world_rot[..., j, :] = quat.qmul(world_rot[..., p, :], rot[..., j, :])
-            world_pos[..., j, :] = quat.qrot(world_rot[..., p, :], trans[..., j, :]) + world_pos[..., p, :]
-        else:
-            raise ValueError(f"joint {j}: parent {p} does not come before it")
+    for level, joints in enumerate(depth_levels(parents)):  # a whole level at once: its parents are all done
+        if level == 0:
+            world_rot[..., joints, :] = rot[..., joints, :]
+            world_pos[..., joints, :] = trans[..., joints, :]
+            continue
+        parent_rot = world_rot[..., parents[joints], :]
+        world_rot[..., joints, :] = quat.qmul(parent_rot, rot[..., joints, :])
+        world_pos[..., joints, :] = quat.qrot(parent_rot, trans[..., joints, :]) + world_pos[..., parents[joints], :]
     return world_pos, world_rot
+
+
+def depth_levels(parents: np.ndarray) -> list[np.ndarray]:
+    """Joint indices grouped by depth in the hierarchy (roots first); `ValueError` unless every parent comes
+    before its child."""
+    depth = np.zeros(len(parents), dtype=np.int64)
+    for j, p in enumerate(int(p) for p in parents):
+        if p >= j:
+            raise ValueError(f"joint {j}: parent {p} does not come before it")
+        depth[j] = 0 if p < 0 else depth[p] + 1
+    return [np.flatnonzero(depth == d) for d in range(int(depth.max()) + 1)] if len(depth) else []

@@ -36,17 +36,28 @@ def qmul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Hamilton product ``a * b`` (rotation ``b`` first, then ``a``), broadcasting over leading axes."""
     a = np.asarray(a, dtype=np.float64)
     b = np.asarray(b, dtype=np.float64)
-    aw, ax, ay, az = np.moveaxis(a, -1, 0)
-    bw, bx, by, bz = np.moveaxis(b, -1, 0)
-    return np.stack(
-        [
-            aw * bw - ax * bx - ay * by - az * bz,
-            aw * bx + ax * bw + ay * bz - az * by,
-            aw * by - ax * bz + ay * bw + az * bx,
-            aw * bz + ax * by - ay * bx + az * bw,
-        ],
-        axis=-1,
-    )
+    aw, ax, ay, az = a[..., 0], a[..., 1], a[..., 2], a[..., 3]
+    bw, bx, by, bz = b[..., 0], b[..., 1], b[..., 2], b[..., 3]
+    out = np.empty(np.broadcast_shapes(a.shape, b.shape))
+    out[..., 0] = aw * bw - ax * bx - ay * by - az * bz
+    out[..., 1] = aw * bx + ax * bw + ay * bz - az * by
+    out[..., 2] = aw * by - ax * bz + ay * bw + az * bx
+    out[..., 3] = aw * bz + ax * by - ay * bx + az * bw
+    return out
+
+
+def cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Cross products of vectors ``a (..., 3)`` and ``b (..., 3)``, broadcasting over leading axes (``np.cross``
+    without its axis juggling, which costs more than the arithmetic on short arrays)."""
+    a = np.asarray(a, dtype=np.float64)
+    b = np.asarray(b, dtype=np.float64)
+    ax, ay, az = a[..., 0], a[..., 1], a[..., 2]
+    bx, by, bz = b[..., 0], b[..., 1], b[..., 2]
+    out = np.empty(np.broadcast_shapes(a.shape, b.shape))
+    out[..., 0] = ay * bz - az * by
+    out[..., 1] = az * bx - ax * bz
+    out[..., 2] = ax * by - ay * bx
+    return out
 
 
 def qinv(q: np.ndarray) -> np.ndarray:
@@ -61,8 +72,8 @@ def qrot(q: np.ndarray, v: np.ndarray) -> np.ndarray:
     v = np.asarray(v, dtype=np.float64)
     w = q[..., :1]
     u = q[..., 1:]
-    t = 2.0 * np.cross(u, v)
-    return v + w * t + np.cross(u, t)
+    t = 2.0 * cross(u, v)
+    return v + w * t + cross(u, t)
 
 
 def qbetween(u: np.ndarray, v: np.ndarray) -> np.ndarray:
@@ -76,12 +87,12 @@ def qbetween(u: np.ndarray, v: np.ndarray) -> np.ndarray:
     u_n = u / np.maximum(np.linalg.norm(u, axis=-1, keepdims=True), _EPS)
     v_n = v / np.maximum(np.linalg.norm(v, axis=-1, keepdims=True), _EPS)
     w = 1.0 + np.sum(u_n * v_n, axis=-1, keepdims=True)
-    axis = np.cross(u_n, v_n)
+    axis = cross(u_n, v_n)
     opposite = w[..., 0] < 1e-9
     if np.any(opposite):
         # Any axis perpendicular to u: cross with X, or with Y when u is along X.
         helper = np.where(np.abs(u_n[..., :1]) < 0.9, [1.0, 0.0, 0.0], [0.0, 1.0, 0.0])
-        perp = np.cross(u_n, helper)
+        perp = cross(u_n, helper)
         axis = np.where(opposite[..., None], perp, axis)
         w = np.where(opposite[..., None], 0.0, w)
     return normalize(np.concatenate([w, axis], axis=-1))
@@ -189,9 +200,9 @@ def cont6d_to_matrix(cont6d: np.ndarray) -> np.ndarray:
     a = cont6d[..., 0:3]
     b = cont6d[..., 3:6]
     x = a / np.maximum(np.linalg.norm(a, axis=-1, keepdims=True), _EPS)
-    z = np.cross(x, b)
+    z = cross(x, b)
     z = z / np.maximum(np.linalg.norm(z, axis=-1, keepdims=True), _EPS)
-    y = np.cross(z, x)
+    y = cross(z, x)
     return np.stack([x, y, z], axis=-1)
 
 

@@ -22,7 +22,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from . import quaternion, smpl22
-from .kinematics import forward_kinematics
+from .kinematics import depth_levels, forward_kinematics
 from .mapping import JointMap
 from .resample import resample_linear, resample_quaternions
 from .synthesis import SynthesisStep, synthesis_plan, apply_synthesis
@@ -223,12 +223,12 @@ def _wahba(vectors_local: np.ndarray, directions: np.ndarray) -> np.ndarray:
     v = vectors_local
     d = directions / np.maximum(np.linalg.norm(directions, axis=-1, keepdims=True), 1e-9)
     d = d * np.linalg.norm(v, axis=-1, keepdims=True)
-    b = np.einsum("tki,tkj->tij", d, v)
+    b = np.swapaxes(d, 1, 2) @ v  # (T, 3, 3): sum over k of d_k v_k^T
     u, _, vt = np.linalg.svd(b)
     det = np.linalg.det(u) * np.linalg.det(vt)
     fix = np.ones(u.shape[:-1])
     fix[:, -1] = det
-    return quaternion.from_matrix(np.einsum("tij,tj,tjk->tik", u, fix, vt))
+    return quaternion.from_matrix((u * fix[:, None, :]) @ vt)
 
 
 def _spans_plane(vectors: np.ndarray) -> bool:
@@ -294,31 +294,36 @@ def from_smpl22(
     base_joints, steps = _smpl_joints_on_rig(base_pos_m, indices)
     targets = {t.rig_joint: t for t in _bone_targets(rig, indices, steps)}
 
-    # Solve world rotations (in our frame) root to leaves.
+    # Solve world rotations (in our frame) root to leaves, a level of the hierarchy at a time.
     world = np.zeros_like(base_world)
-    for j, p in enumerate(rig.parents):
-        parent_world = rig.rig_to_yup[None] if p < 0 else world[:, p]
-        start = quaternion.qmul(parent_world, base_rot[:, j])  # the base pose relative to the solved parent
-        target = targets.get(j)
-        if target is None or not target.pairs:
-            world[:, j] = start
-            continue
-        a_idx = [a for a, _ in target.pairs]
-        b_idx = [b for _, b in target.pairs]
-        local_vectors = quaternion.qrot(
-            quaternion.qinv(base_world[:, j])[:, None], base_joints[:, b_idx] - base_joints[:, a_idx]
-        )  # (T, K, 3) in the joint's frame
-        directions = joints_m[:, b_idx] - joints_m[:, a_idx]
-        if len(target.pairs) > 1 and _spans_plane(local_vectors[0]):
-            world[:, j] = _wahba(local_vectors, directions)
-        else:
-            current = quaternion.qrot(start, local_vectors[:, 0])
-            world[:, j] = quaternion.qmul(quaternion.qbetween(current, directions[:, 0]), start)
+    for level, joints in enumerate(depth_levels(rig.parents)):
+        parent_world = rig.rig_to_yup if level == 0 else world[:, rig.parents[joints]]
+        start = quaternion.qmul(parent_world, base_rot[:, joints])  # (T, n, 4): the base pose on the solved parents
+        world[:, joints] = start
+        one_bone = []  # (index in the level, rig joint, SMPL bone): turned onto the bone by the shortest arc
+        for k, j in enumerate(joints):
+            target = targets.get(int(j))
+            if target is None or not target.pairs:
+                continue
+            a_idx = [a for a, _ in target.pairs]
+            b_idx = [b for _, b in target.pairs]
+            local_vectors = quaternion.qrot(
+                quaternion.qinv(base_world[:, j])[:, None], base_joints[:, b_idx] - base_joints[:, a_idx]
+            )  # (T, K, 3) in the joint's frame
+            if len(target.pairs) > 1 and _spans_plane(local_vectors[0]):
+                world[:, j] = _wahba(local_vectors, joints_m[:, b_idx] - joints_m[:, a_idx])
+            else:
+                one_bone.append((k, int(j), target.pairs[0], local_vectors[:, 0]))
+        if one_bone:
+            ks, js, bones, vectors = (list(column) for column in zip(*one_bone))
+            current = quaternion.qrot(start[:, ks], np.stack(vectors, axis=1))  # (T, n1, 3)
+            directions = joints_m[:, [b for _, b in bones]] - joints_m[:, [a for a, _ in bones]]
+            world[:, js] = quaternion.qmul(quaternion.qbetween(current, directions), start[:, ks])
 
-    local_rot = np.empty_like(world)
-    for j, p in enumerate(rig.parents):
-        parent_world = np.broadcast_to(rig.rig_to_yup, world[:, j].shape) if p < 0 else world[:, p]
-        local_rot[:, j] = quaternion.qmul(quaternion.qinv(parent_world), world[:, j])
+    parents_world = np.concatenate(
+        [np.broadcast_to(rig.rig_to_yup, (num_frames, 1, 4)), world], axis=1
+    )[:, np.asarray(rig.parents) + 1]  # (T, J, 4): each joint's parent, the rig's frame for roots
+    local_rot = quaternion.qmul(quaternion.qinv(parents_world), world)
     local_rot = quaternion.make_continuous(quaternion.normalize(local_rot))
 
     # Root translation: place the pelvis bone at the SMPL root, scaled to the rig's size.

@@ -7,6 +7,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from .kinematics import depth_levels
+
 JOINT_NAMES: tuple[str, ...] = (
     "pelvis", "left_hip", "right_hip", "spine1", "left_knee", "right_knee", "spine2", "left_ankle",
     "right_ankle", "spine3", "left_foot", "right_foot", "neck", "left_collar", "right_collar", "head",
@@ -47,6 +49,7 @@ BONE_LENGTHS_M = np.array(
 
 # Rest offsets of the uniform skeleton: (22, 3) metres, each bone along its rest direction.
 REST_OFFSETS_M = REST_DIRECTIONS * BONE_LENGTHS_M[:, None]
+_DEPTH_LEVELS = depth_levels(np.asarray(PARENTS))  # joint indices by depth, the root's level first
 
 # Joints used for the facing direction: right hip, left hip, right shoulder, left shoulder.
 FACE_JOINTS = (2, 1, 17, 16)
@@ -70,12 +73,13 @@ def reproportion(joints_m: np.ndarray, bone_lengths_m: np.ndarray = BONE_LENGTHS
     Zero-length source bones take their rest direction.
     """
     joints_m = np.asarray(joints_m, dtype=np.float64)
+    parents = np.asarray(PARENTS[1:])
+    bones = joints_m[..., 1:, :] - joints_m[..., parents, :]  # (..., 21, 3): joint j's bone at j - 1
+    norm = np.linalg.norm(bones, axis=-1, keepdims=True)
+    directions = np.where(norm > 1e-9, bones / np.maximum(norm, 1e-9), REST_DIRECTIONS[1:])
+    scaled = directions * np.asarray(bone_lengths_m)[1:, None]
     out = np.empty_like(joints_m)
     out[..., 0, :] = joints_m[..., 0, :]
-    for j in range(1, NUM_JOINTS):
-        p = PARENTS[j]
-        bone = joints_m[..., j, :] - joints_m[..., p, :]
-        norm = np.linalg.norm(bone, axis=-1, keepdims=True)
-        direction = np.where(norm > 1e-9, bone / np.maximum(norm, 1e-9), REST_DIRECTIONS[j])
-        out[..., j, :] = out[..., p, :] + direction * bone_lengths_m[j]
+    for joints in _DEPTH_LEVELS[1:]:  # a whole level at once: its parents are placed
+        out[..., joints, :] = out[..., parents[joints - 1], :] + scaled[..., joints - 1, :]
     return out

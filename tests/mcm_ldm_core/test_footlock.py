@@ -133,6 +133,28 @@ def test_limit_rate_leaves_held_frames_and_limits_the_rest() -> None:
     np.testing.assert_allclose(built_up[::-1], limited)
 
 
+def _limit_rate_frame_by_frame(offsets: np.ndarray, held: np.ndarray, max_step_m: float) -> np.ndarray:
+    """limit_rate's definition, one frame at a time: forward, then backward."""
+    out = offsets.copy()
+    for frames, neighbour in ((range(1, len(out)), -1), (range(len(out) - 2, -1, -1), 1)):
+        for t in frames:
+            change = out[t] - out[t + neighbour]
+            if not held[t] and np.linalg.norm(change) > max_step_m:
+                out[t] = out[t + neighbour] + change * (max_step_m / np.linalg.norm(change))
+    return out
+
+
+def test_limit_rate_equals_its_frame_by_frame_definition() -> None:
+    rng = np.random.default_rng(3)
+    for trial in range(300):
+        frames = int(rng.integers(1, 40))
+        offsets = np.cumsum(rng.normal(size=(frames, 3)) * rng.choice([0.005, 0.03, 0.2]), axis=0)
+        offsets[rng.random(frames) < 0.3] = 0.0  # pins let go at once: long chains of limited frames
+        held = rng.random(frames) < rng.random()
+        np.testing.assert_allclose(limit_rate(offsets, held, 0.03), _limit_rate_frame_by_frame(offsets, held, 0.03),
+                                   atol=1e-12, err_msg=f"trial {trial}")  # fmt: skip
+
+
 def test_swing_lift_raises_only_a_fast_toe_near_the_floor() -> None:
     toe = np.zeros((30, 3))
     toe[:, 1] = 0.01

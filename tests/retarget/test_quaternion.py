@@ -127,6 +127,13 @@ def test_from_matrix_half_turns(axis: list[float]) -> None:
     assert abs(abs(np.dot(q, q2)) - 1.0) < 1e-12
 
 
+def test_cross_matches_numpy_with_broadcasting() -> None:
+    rng = np.random.default_rng(7)
+    for a_shape, b_shape in [((3,), (3,)), ((5, 3), (3,)), ((4, 1, 3), (1, 6, 3)), ((2, 5, 3), (2, 5, 3))]:
+        a, b = rng.normal(size=a_shape), rng.normal(size=b_shape)
+        np.testing.assert_allclose(Q.cross(a, b), np.cross(a, b), atol=1e-14)
+
+
 def test_qmul_qrot_qinv_consistent_with_matrices() -> None:
     rng = np.random.default_rng(6)
     a, b = random_quats(rng, 100), random_quats(rng, 100)
