@@ -288,7 +288,9 @@ def from_smpl22(
     scale_to_rig = 1.0 / rig_scale_to_smpl(rig, joint_map)
 
     base_rot, base_trans = _base_pose(rig, num_frames, out_fps, reference, reference_fps or out_fps)
-    base_pos, base_world_rot = rig.forward_kinematics(base_rot, base_trans)
+    posed = num_frames if reference is not None else 1  # without a reference every frame is the rest pose
+    base_pos, base_world_rot = rig.forward_kinematics(base_rot[:posed], base_trans[:posed])
+    base_pos, base_world_rot = (np.broadcast_to(a, (num_frames, *a.shape[1:])) for a in (base_pos, base_world_rot))
     base_pos_m = rig.to_yup_m(base_pos)
     base_world = quaternion.qmul(rig.rig_to_yup, base_world_rot)  # joint frame -> our world frame
     base_joints, steps = _smpl_joints_on_rig(base_pos_m, indices)
@@ -300,25 +302,28 @@ def from_smpl22(
         parent_world = rig.rig_to_yup if level == 0 else world[:, rig.parents[joints]]
         start = quaternion.qmul(parent_world, base_rot[:, joints])  # (T, n, 4): the base pose on the solved parents
         world[:, joints] = start
-        one_bone = []  # (index in the level, rig joint, SMPL bone): turned onto the bone by the shortest arc
-        for k, j in enumerate(joints):
-            target = targets.get(int(j))
-            if target is None or not target.pairs:
-                continue
-            a_idx = [a for a, _ in target.pairs]
-            b_idx = [b for _, b in target.pairs]
-            local_vectors = quaternion.qrot(
-                quaternion.qinv(base_world[:, j])[:, None], base_joints[:, b_idx] - base_joints[:, a_idx]
-            )  # (T, K, 3) in the joint's frame
-            if len(target.pairs) > 1 and _spans_plane(local_vectors[0]):
-                world[:, j] = _wahba(local_vectors, joints_m[:, b_idx] - joints_m[:, a_idx])
+        solved = [(k, int(j), targets[int(j)].pairs) for k, j in enumerate(joints) if int(j) in targets]
+        solved = [(k, j, pairs) for k, j, pairs in solved if pairs]
+        if not solved:
+            continue
+        # Every SMPL bone a joint of this level sets, in one array: (T, P, 3) in its joint's frame and in the world.
+        owner = [j for _, j, pairs in solved for _ in pairs]
+        a_idx = [a for _, _, pairs in solved for a, _ in pairs]
+        b_idx = [b for _, _, pairs in solved for _, b in pairs]
+        base_bones = base_joints[:, b_idx] - base_joints[:, a_idx]
+        local_vectors = quaternion.qrot(quaternion.qinv(base_world[:, owner]), base_bones)
+        directions = joints_m[:, b_idx] - joints_m[:, a_idx]
+        first = np.cumsum([0] + [len(pairs) for _, _, pairs in solved])  # each joint's first bone in those arrays
+        one_bone = []  # (index in the level, joint, its first bone): turned onto that bone by the shortest arc
+        for (k, j, pairs), a, b in zip(solved, first[:-1], first[1:]):
+            if len(pairs) > 1 and _spans_plane(local_vectors[0, a:b]):
+                world[:, j] = _wahba(local_vectors[:, a:b], directions[:, a:b])
             else:
-                one_bone.append((k, int(j), target.pairs[0], local_vectors[:, 0]))
+                one_bone.append((k, j, a))
         if one_bone:
-            ks, js, bones, vectors = (list(column) for column in zip(*one_bone))
-            current = quaternion.qrot(start[:, ks], np.stack(vectors, axis=1))  # (T, n1, 3)
-            directions = joints_m[:, [b for _, b in bones]] - joints_m[:, [a for a, _ in bones]]
-            world[:, js] = quaternion.qmul(quaternion.qbetween(current, directions), start[:, ks])
+            ks, js, bones = (list(column) for column in zip(*one_bone))
+            current = quaternion.qrot(start[:, ks], local_vectors[:, bones])  # (T, n1, 3)
+            world[:, js] = quaternion.qmul(quaternion.qbetween(current, directions[:, bones]), start[:, ks])
 
     parents_world = np.concatenate(
         [np.broadcast_to(rig.rig_to_yup, (num_frames, 1, 4)), world], axis=1
