@@ -17,7 +17,10 @@ preview setting).
 
 Every figure is the median of ``--repeats`` runs after ``--warmup`` runs (wall time; ``cpu`` is the process's CPU
 time for the 50-step run, which stays meaningful on a loaded machine). Backends: ``onnx_cpu``, ``torch_cpu``, and
-``torch_cuda`` when torch sees a GPU.
+``torch_cuda`` when torch sees a GPU. The backends take turns, one run each, back to back: the speed of a shared
+machine drifts by 10-20 % over seconds, and taking turns lets every backend see the same drift, so their ratio holds
+from one bench to the next. (Pausing between runs was measured to make every run slower, not fairer: an idle CPU
+starts the next run cold.)
 
 ``--parity-pairs N`` (needs the built data set) also transfers N validation pairs (content: a clip in the style
 ``normal``; style: a clip in another style) on ONNX and on torch with the same seed and full sampling, and reports
@@ -97,12 +100,19 @@ def available_backends() -> list[str]:
     return labels
 
 
-def _median_seconds(run: Callable[[], dict[str, float]], repeats: int, warmup: int) -> dict[str, float]:
-    """Per-key medians of ``run()``'s timings over ``repeats`` runs after ``warmup`` untimed ones."""
-    for _ in range(warmup):
-        run()
-    samples = [run() for _ in range(repeats)]
-    return {key: statistics.median(s[key] for s in samples) for key in samples[0]}
+def _interleaved_medians(runs: dict[str, Callable[[], dict[str, float]]], repeats: int, warmup: int
+                         ) -> dict[str, dict[str, float]]:  # fmt: skip
+    """Label -> per-key medians of that label's ``run()`` timings: ``warmup`` untimed runs each, then ``repeats``
+    rounds in which every label runs once."""
+    for run in runs.values():
+        for _ in range(warmup):
+            run()
+    samples: dict[str, list[dict[str, float]]] = {label: [] for label in runs}
+    for _ in range(repeats):
+        for label, run in runs.items():
+            samples[label].append(run())
+    return {label: {key: statistics.median(s[key] for s in timings) for key in timings[0]}
+            for label, timings in samples.items()}  # fmt: skip
 
 
 def _latency_run(session: StyleTransferSession, content: np.ndarray, style: np.ndarray, steps: int, out_dir: Path
@@ -197,28 +207,38 @@ def _load(model: ModelFolder, label: str, threads: int | None) -> Backend:
         raise CommandError(f"{label}: {error}") from None
 
 
-def bench_backend(backend: Backend, model: ModelFolder, args: argparse.Namespace, batches: list[int], label: str,
-                  out_dir: Path) -> tuple[dict[str, dict[str, float]], dict[str, float]]:  # fmt: skip
-    """Latency (steps -> stage -> seconds) and throughput (batch size -> pairs per second) of one backend."""
+Latency = dict[str, dict[str, dict[str, float]]]  # backend label -> steps -> stage -> seconds
+Throughput = dict[str, dict[str, float]]  # backend label -> batch size -> pairs per second
+
+
+def bench_backends(backends: dict[str, Backend], model: ModelFolder, args: argparse.Namespace, batches: list[int],
+                   out_dir: Path) -> tuple[Latency, Throughput]:  # fmt: skip
+    """Latency and throughput of the backends, which take turns (`_interleaved_medians`)."""
     content = demo_walk(duration_s=CONTENT_FRAMES / FPS)
     style = demo_walk(duration_s=4.0)[::-1].copy()  # a different motion: the walk played backwards
-    session = StyleTransferSession(model, backend)
-    latency = {}
+    sessions = {label: StyleTransferSession(model, backend) for label, backend in backends.items()}
+    latency: Latency = {label: {} for label in backends}
     for steps in LATENCY_STEPS:
-        print(f"\rbench {label}: {steps} steps ...       ", end="", file=sys.stderr, flush=True)
-        run = _latency_run(session, content, style, steps, out_dir)
-        latency[str(steps)] = _median_seconds(run, args.repeats, args.warmup)
-    throughput = {}
+        print(f"\rbench: {steps} steps ...          ", end="", file=sys.stderr, flush=True)
+        runs = {label: _latency_run(session, content, style, steps, out_dir) for label, session in sessions.items()}
+        for label, seconds in _interleaved_medians(runs, args.repeats, args.warmup).items():
+            latency[label][str(steps)] = seconds
+    throughput: Throughput = {label: {} for label in backends}
     for pairs in batches:
-        print(f"\rbench {label}: batch of {pairs} pairs ...", end="", file=sys.stderr, flush=True)
+        print(f"\rbench: batch of {pairs} pairs ...", end="", file=sys.stderr, flush=True)
 
-        def run_batch(pairs: int = pairs) -> dict[str, float]:
-            begin = time.perf_counter()
-            batched_transfer(backend, model, content, style, pairs, args.throughput_steps)
-            return {"seconds": time.perf_counter() - begin}
+        def batch_run(backend: Backend, pairs: int = pairs) -> Callable[[], dict[str, float]]:
+            def run() -> dict[str, float]:
+                begin = time.perf_counter()
+                batched_transfer(backend, model, content, style, pairs, args.throughput_steps)
+                return {"seconds": time.perf_counter() - begin}
 
-        throughput[str(pairs)] = pairs / _median_seconds(run_batch, args.repeats, args.warmup)["seconds"]
-    print(f"\rbench {label}: done                    ", file=sys.stderr, flush=True)
+            return run
+
+        runs = {label: batch_run(backend) for label, backend in backends.items()}
+        for label, seconds in _interleaved_medians(runs, args.repeats, args.warmup).items():
+            throughput[label][str(pairs)] = pairs / seconds["seconds"]
+    print("\rbench: done                    ", file=sys.stderr, flush=True)
     return latency, throughput
 
 
@@ -255,13 +275,13 @@ def run_bench(args: argparse.Namespace) -> int:
 
     machine = {"cpus": os.cpu_count(), "load_average_before": os.getloadavg()[0], "platform": platform.platform(),
                "onnxruntime": onnxruntime.__version__}  # fmt: skip
-    report: dict = {"machine": machine, "settings": settings, "latency_s": {}, "throughput_pairs_per_s": {}}
+    backends = {label: _load(model, label, args.threads) for label in labels}
     with tempfile.TemporaryDirectory() as tmp:
-        for label in labels:
-            backend = _load(model, label, args.threads)
-            latency, throughput = bench_backend(backend, model, args, batches, label, Path(tmp))
-            report["latency_s"][label], report["throughput_pairs_per_s"][label] = latency, throughput
-            report[f"{label}_e2e_s"] = latency["50"]["e2e"]
+        latency, throughput = bench_backends(backends, model, args, batches, Path(tmp))
+    report: dict = {"machine": machine, "settings": settings, "latency_s": latency,
+                    "throughput_pairs_per_s": throughput}  # fmt: skip
+    for label in labels:
+        report[f"{label}_e2e_s"] = latency[label]["50"]["e2e"]
     if "onnx_cpu" in labels and "torch_cpu" in labels:
         report["onnx_speedup_vs_torch_cpu"] = report["torch_cpu_e2e_s"] / report["onnx_cpu_e2e_s"]
     if args.parity_pairs > 0:
