@@ -9,13 +9,21 @@ from mcm_ldm_core.model_files import ModelFolder
 from mcm_ldm_core.pipeline import StyleTransferSession
 from mcm_ldm_core.runtime import Backend, load_backend
 
+# The add-on's backend choices (properties.BACKEND_ITEMS) -> (load_backend's backend, precision).
+BACKEND_CHOICES = {
+    "auto": ("auto", "float32"),
+    "onnx": ("onnx", "float32"),
+    "onnx_int8": ("onnx", "int8"),
+    "torch": ("torch", "float32"),
+}
+
 _lock = threading.Lock()
 _loaded: dict[tuple[str, str, int | None], tuple[ModelFolder, Backend]] = {}
 _presets: dict[str, list[str]] = {}  # model folder -> its style preset names
 
 
 def model_and_backend(model_dir: str, backend: str, threads: int | None) -> tuple[ModelFolder, Backend]:
-    """The model folder (``""``: the shipped one) and a backend for it (``"auto"``, ``"onnx"`` or ``"torch"``).
+    """The model folder (``""``: the shipped one) and a backend for it (a key of `BACKEND_CHOICES`).
 
     Raises `ModelNotFoundError` for a missing or broken model, `BackendError` when the backend cannot run here.
     """
@@ -23,7 +31,9 @@ def model_and_backend(model_dir: str, backend: str, threads: int | None) -> tupl
     with _lock:
         if key not in _loaded:
             folder = ModelFolder.load(Path(model_dir) if model_dir else None)
-            _loaded[key] = (folder, load_backend(folder, backend=backend, device="auto", threads=threads))
+            name, precision = BACKEND_CHOICES[backend]
+            _loaded[key] = (folder, load_backend(folder, backend=name, device="auto", threads=threads,
+                                                 precision=precision))  # fmt: skip
         return _loaded[key]
 
 

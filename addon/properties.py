@@ -18,6 +18,8 @@ from . import engine, live
 BACKEND_ITEMS = [
     ("auto", "Auto", "torch on a CUDA GPU when torch is importable, else ONNX on the CPU"),
     ("onnx", "ONNX", "onnxruntime on the CPU (bundled)"),
+    ("onnx_int8", "ONNX int8", "onnxruntime on the CPU, sampling in int8: about 1.5x faster sampling, a slightly "
+     "different result of the same quality"),
     ("torch", "Torch", "PyTorch, when it is importable in Blender's Python"),
 ]
 TRAJECTORY_ITEMS = [

@@ -16,11 +16,11 @@ network call (``B x 4`` windows, x2 for guidance unless distilled), at ``--throu
 preview setting).
 
 Every figure is the median of ``--repeats`` runs after ``--warmup`` runs (wall time; ``cpu`` is the process's CPU
-time for the 50-step run, which stays meaningful on a loaded machine). Backends: ``onnx_cpu``, ``torch_cpu``, and
-``torch_cuda`` when torch sees a GPU. The backends take turns, one run each, back to back: the speed of a shared
-machine drifts by 10-20 % over seconds, and taking turns lets every backend see the same drift, so their ratio holds
-from one bench to the next. (Pausing between runs was measured to make every run slower, not fairer: an idle CPU
-starts the next run cold.)
+time for the 50-step run, which stays meaningful on a loaded machine). Backends: ``onnx_cpu``, ``onnx_cpu_int8``
+when the model has int8 graphs, ``torch_cpu``, and ``torch_cuda`` when torch sees a GPU. The backends take turns,
+one run each, back to back: the speed of a shared machine drifts by 10-20 % over seconds, and taking turns lets
+every backend see the same drift, so their ratio holds from one bench to the next. (Pausing between runs was
+measured to make every run slower, not fairer: an idle CPU starts the next run cold.)
 
 ``--parity-pairs N`` (needs the built data set) also transfers N validation pairs (content: a clip in the style
 ``normal``; style: a clip in another style) on ONNX and on torch with the same seed and full sampling, and reports
@@ -59,6 +59,7 @@ from .pipeline import (
     window_starts,
 )
 from .runtime.backend import Backend, BackendError, load_backend
+from .runtime.onnx_backend import has_onnx_files
 from .smpl_bvh import smpl22_clip
 
 CONTENT_FRAMES = 196  # HumanML3D's longest clip (9.8 s at 20 fps)
@@ -73,7 +74,8 @@ def add_bench_parser(subparsers: argparse._SubParsersAction) -> None:
     bench.add_argument("--json", type=Path, default=None, help="also write the figures to this JSON file")
     bench.add_argument("--model", type=Path, default=None, help="model folder (default: the bundled model)")
     bench.add_argument("--backends", default=None,
-                       help="comma-separated onnx_cpu,torch_cpu,torch_cuda (default: all that run here)")  # fmt: skip
+                       help="comma-separated onnx_cpu,onnx_cpu_int8,torch_cpu,torch_cuda (default: all that run "
+                            "here)")  # fmt: skip
     bench.add_argument("--threads", type=int, default=None,
                        help="CPU threads (default: ONNX one per idle core, torch its own choice)")  # fmt: skip
     bench.add_argument("--repeats", type=int, default=3, help="timed runs per figure; the median is reported")
@@ -87,9 +89,19 @@ def add_bench_parser(subparsers: argparse._SubParsersAction) -> None:
     bench.set_defaults(handler=run_bench)
 
 
-def available_backends() -> list[str]:
-    """``onnx_cpu`` always; ``torch_cpu`` when torch imports; ``torch_cuda`` when it also sees a GPU."""
-    labels = ["onnx_cpu"]
+# label -> (backend, device, precision) of load_backend
+BENCH_BACKENDS = {
+    "onnx_cpu": ("onnx", "cpu", "float32"),
+    "onnx_cpu_int8": ("onnx", "cpu", "int8"),
+    "torch_cpu": ("torch", "cpu", "float32"),
+    "torch_cuda": ("torch", "cuda", "float32"),
+}
+
+
+def available_backends(model: ModelFolder) -> list[str]:
+    """``onnx_cpu`` always; ``onnx_cpu_int8`` when ``model`` has int8 graphs; ``torch_cpu`` when torch imports;
+    ``torch_cuda`` when it also sees a GPU."""
+    labels = ["onnx_cpu"] + (["onnx_cpu_int8"] if has_onnx_files(model, "int8") else [])
     try:
         import torch
     except ImportError:
@@ -200,9 +212,9 @@ def parity(model: ModelFolder, pairs: list[tuple[str, np.ndarray, str, np.ndarra
 
 
 def _load(model: ModelFolder, label: str, threads: int | None) -> Backend:
-    name, device = label.split("_")
+    name, device, precision = BENCH_BACKENDS[label]
     try:
-        return load_backend(model, backend=name, device=device, threads=threads)
+        return load_backend(model, backend=name, device=device, threads=threads, precision=precision)
     except BackendError as error:
         raise CommandError(f"{label}: {error}") from None
 
@@ -242,7 +254,7 @@ def bench_backends(backends: dict[str, Backend], model: ModelFolder, args: argpa
     return latency, throughput
 
 
-def _parse_args(args: argparse.Namespace) -> tuple[list[str], list[int]]:
+def _parse_args(args: argparse.Namespace, model: ModelFolder) -> tuple[list[str], list[int]]:
     """The backend labels and batch sizes asked for; `CommandError` for bad values."""
     if args.repeats < 1 or args.warmup < 0 or args.throughput_steps < 1 or args.parity_pairs < 0:
         raise CommandError(
@@ -256,7 +268,7 @@ def _parse_args(args: argparse.Namespace) -> tuple[list[str], list[int]]:
         raise CommandError(f"--batches must be comma-separated numbers, got {args.batches!r}") from None
     if any(b < 1 for b in batches):
         raise CommandError(f"--batches must be positive, got {args.batches!r}")
-    labels = available_backends()
+    labels = available_backends(model)
     if args.backends is None:
         return labels, batches
     asked = [b.strip() for b in args.backends.split(",") if b.strip()]
@@ -267,8 +279,8 @@ def _parse_args(args: argparse.Namespace) -> tuple[list[str], list[int]]:
 
 
 def run_bench(args: argparse.Namespace) -> int:
-    labels, batches = _parse_args(args)
     model = ModelFolder.load(args.model)
+    labels, batches = _parse_args(args, model)
     settings = {"content_frames": CONTENT_FRAMES, "guidance": GUIDANCE, "repeats": args.repeats,
                 "warmup": args.warmup, "threads": args.threads, "throughput_steps": args.throughput_steps}  # fmt: skip
     import onnxruntime
@@ -282,8 +294,10 @@ def run_bench(args: argparse.Namespace) -> int:
                     "throughput_pairs_per_s": throughput}  # fmt: skip
     for label in labels:
         report[f"{label}_e2e_s"] = latency[label]["50"]["e2e"]
-    if "onnx_cpu" in labels and "torch_cpu" in labels:
-        report["onnx_speedup_vs_torch_cpu"] = report["torch_cpu_e2e_s"] / report["onnx_cpu_e2e_s"]
+    speedups = {"onnx_cpu": "onnx_speedup_vs_torch_cpu", "onnx_cpu_int8": "onnx_int8_speedup_vs_torch_cpu"}
+    for onnx_label, key in speedups.items():
+        if onnx_label in labels and "torch_cpu" in labels:
+            report[key] = report["torch_cpu_e2e_s"] / report[f"{onnx_label}_e2e_s"]
     if args.parity_pairs > 0:
         report["parity"] = parity(model, validation_pairs(args.dataset, args.parity_pairs), args.threads)
     machine["load_average_after"] = os.getloadavg()[0]
@@ -302,17 +316,20 @@ def format_report(report: dict) -> str:
         f"{settings['content_frames']}-frame content, guidance {settings['guidance']}, medians of "
         f"{settings['repeats']} runs; load average {machine['load_average_before']:.2f} before, "
         f"{machine['load_average_after']:.2f} after, {machine['cpus']} CPUs",
-        f"{'backend':12s} {'steps':>5s} " + " ".join(f"{c + ' s':>13s}" for c in columns),
+        f"{'backend':14s} {'steps':>5s} " + " ".join(f"{c + ' s':>13s}" for c in columns),
     ]
     for label, by_steps in report["latency_s"].items():
         for steps, seconds in by_steps.items():
-            lines.append(f"{label:12s} {steps:>5s} " + " ".join(f"{seconds[c]:13.3f}" for c in columns))
+            lines.append(f"{label:14s} {steps:>5s} " + " ".join(f"{seconds[c]:13.3f}" for c in columns))
     for label, by_batch in report["throughput_pairs_per_s"].items():
         for pairs, rate in by_batch.items():
-            lines.append(f"{label:12s} throughput, batch of {pairs:>3s} pairs at {settings['throughput_steps']} "
+            lines.append(f"{label:14s} throughput, batch of {pairs:>3s} pairs at {settings['throughput_steps']} "
                          f"steps: {rate:.2f} pairs/s")  # fmt: skip
     if "onnx_speedup_vs_torch_cpu" in report:
         lines.append(f"ONNX CPU vs torch CPU, 50 steps end to end: {report['onnx_speedup_vs_torch_cpu']:.2f}x faster")
+    if "onnx_int8_speedup_vs_torch_cpu" in report:
+        lines.append(f"ONNX CPU int8 vs torch CPU, 50 steps end to end: "
+                     f"{report['onnx_int8_speedup_vs_torch_cpu']:.2f}x faster")  # fmt: skip
     if "parity" in report:
         lines.append(f"parity over {len(report['parity']['pairs'])} validation pairs: ONNX and torch joints differ by "
                      f"at most {report['parity']['max_joint_diff_mm']:.4f} mm")  # fmt: skip

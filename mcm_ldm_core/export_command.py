@@ -49,6 +49,7 @@ def _run_export_onnx(args: argparse.Namespace) -> int:
         raise CommandError(str(error)) from None
     total_kb = sum(p.stat().st_size for p in written) / 2**10
     print(
-        f"wrote {len(written)} ONNX graphs ({total_kb:.0f} KB; weights shared with the safetensors files) to {out_dir}"
+        f"wrote {len(written)} ONNX graphs ({total_kb:.0f} KB; float32 weights shared with the safetensors files, "
+        f"int8 weights inside the int8 graphs) to {out_dir}"
     )
     return 0

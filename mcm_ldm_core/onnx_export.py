@@ -29,6 +29,9 @@ length, a JSON header, then the raw little-endian tensors), so the ``.onnx`` fil
 records a digest of its safetensors header, and the backend refuses graphs whose weights were re-packed. float16
 weights are stored as float16 initializers followed by a ``Cast`` to float32 in the graph: both backends compute
 with exactly the same float32 weights. Exporting needs torch and the onnx package; running the graphs needs neither.
+
+The export also writes int8 versions of the sampling graphs (``denoiser_int8.onnx``, ``content_encoder_int8.onnx``;
+:mod:`mcm_ldm_core.onnx_int8`), which embed their weights: the ONNX backend's faster ``precision="int8"``.
 """
 
 from __future__ import annotations
@@ -53,7 +56,9 @@ from .model_files import (
     ModelFolder,
     ModelNotFoundError,
 )
-from .runtime.onnx_backend import ONNX_FILES, WEIGHTS_METADATA_KEY, safetensors_header_digest
+from .onnx_int8 import write_int8_graphs
+from .runtime.backend import PRECISIONS
+from .runtime.onnx_backend import ONNX_FILES, WEIGHTS_METADATA_KEY, graph_file, safetensors_header_digest
 
 OPSET = 17
 _NET_PREFIX = "net."  # the traced modules hold their network as ``self.net``
@@ -200,7 +205,8 @@ def export_onnx(model: str | Path | None, out_dir: str | Path,
 
     ``out_dir`` becomes a complete model folder: when it is not ``model`` itself, the model's files (configuration,
     statistics, presets, weights) are copied there first, since the graphs read their weights from the
-    safetensors files beside them. Returns the ``.onnx`` files written; ``progress(name)`` is called per graph.
+    safetensors files beside them. Then the int8 versions of the sampling graphs (:mod:`mcm_ldm_core.onnx_int8`).
+    Returns the ``.onnx`` files written; ``progress(name)`` is called per graph.
     """
     try:
         import onnx
@@ -252,6 +258,10 @@ def export_onnx(model: str | Path | None, out_dir: str | Path,
         path = out_dir / ONNX_FILES[graph_name]
         write_atomically(path, lambda tmp, graph=graph: _write_checked(graph, tmp))
         written.append(path)
+    if progress is not None:
+        progress("int8 sampling graphs")
+    written += write_int8_graphs(out_dir, list(modules))
     for graph_name in set(ONNX_FILES) - set(modules):  # e.g. a content encoder left by an earlier export
-        (out_dir / ONNX_FILES[graph_name]).unlink(missing_ok=True)
+        for precision in PRECISIONS:
+            (out_dir / graph_file(graph_name, precision)).unlink(missing_ok=True)
     return written

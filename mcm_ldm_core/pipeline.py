@@ -245,10 +245,12 @@ class StyleTransferSession:
     """
 
     def __init__(self, model: ModelFolder | str | Path | None = None, backend: Backend | None = None, *,
-                 device: str = "auto", backend_name: str = "auto", threads: int | None = None):  # fmt: skip
+                 device: str = "auto", backend_name: str = "auto", threads: int | None = None,
+                 precision: str = "float32"):  # fmt: skip
         self.model = _resolve_model(model)
         if backend is None:
-            backend = load_backend(self.model, backend=backend_name, device=device, threads=threads)
+            backend = load_backend(self.model, backend=backend_name, device=device, threads=threads,
+                                   precision=precision)  # fmt: skip
         self.backend = backend
         self._content: _ContentCondition | None = None
         self._style: np.ndarray | None = None
@@ -444,13 +446,15 @@ def transfer(
     device: str = "auto",
     backend_name: str = "auto",
     threads: int | None = None,
+    precision: str = "float32",
 ) -> TransferResult:
     """Stylize ``content`` with ``style`` in one call (see `StyleTransferSession` to re-run cheaply).
 
     ``model``: a `ModelFolder`, a model folder path or None (the shipped model); ``backend``: a `Backend` (default:
-    :func:`~mcm_ldm_core.runtime.load_backend` with ``backend_name`` ("auto", "onnx" or "torch"), ``device`` and
-    ``threads``). Same inputs and seed -> the same result.
+    :func:`~mcm_ldm_core.runtime.load_backend` with ``backend_name`` ("auto", "onnx" or "torch"), ``device``,
+    ``threads`` and ``precision`` ("float32", or "int8" on ONNX)). Same inputs and seed -> the same result.
     """
-    session = StyleTransferSession(model, backend, device=device, backend_name=backend_name, threads=threads)
+    session = StyleTransferSession(model, backend, device=device, backend_name=backend_name, threads=threads,
+                                   precision=precision)  # fmt: skip
     session.prepare(content, style, style_weights)
     return session.run(guidance, seed, steps, trajectory=trajectory, foot_lock=foot_lock, progress=progress)

@@ -26,7 +26,7 @@ from .files import write_atomically
 from .model_files import ModelFolder
 from .motion_io import FPS, MotionFileError, load_motion
 from .pipeline import MIN_CONTENT_FRAMES, StyleTransferSession, TransferResult, mix_weights, preset_embedding
-from .runtime.backend import BACKENDS, DEVICES, BackendError, load_backend
+from .runtime.backend import BACKENDS, DEVICES, PRECISIONS, BackendError, load_backend
 from .smpl_bvh import smpl22_clip
 
 FEATURES_SUFFIX = "_263.npy"
@@ -118,12 +118,15 @@ def _load_model(model_dir: Path | None) -> ModelFolder:
 
 
 def add_backend_arguments(parser: argparse.ArgumentParser) -> None:
-    """``--backend``, ``--device`` and ``--threads``: where the networks run."""
+    """``--backend``, ``--device``, ``--threads`` and ``--precision``: where and how the networks run."""
     parser.add_argument("--backend", choices=BACKENDS, default="auto",
                         help="auto (default: torch on a CUDA GPU, else ONNX on the CPU), onnx or torch")  # fmt: skip
     parser.add_argument("--device", choices=DEVICES, default="auto", help="auto (default), cpu or cuda")
     parser.add_argument("--threads", type=int, default=None,
                         help="CPU threads (default: ONNX one per idle core, torch its own choice)")  # fmt: skip
+    parser.add_argument("--precision", choices=PRECISIONS, default="float32",
+                        help="float32 (default; ONNX and torch agree) or int8 (ONNX only: sampling about 1.5x "
+                             "faster, a slightly different result of the same quality)")  # fmt: skip
 
 
 def _open_session(model: ModelFolder, args: argparse.Namespace) -> StyleTransferSession:
@@ -131,12 +134,13 @@ def _open_session(model: ModelFolder, args: argparse.Namespace) -> StyleTransfer
     if args.threads is not None and args.threads < 1:
         raise CommandError(f"--threads must be at least 1, got {args.threads}")
     try:
-        backend = load_backend(model, backend=args.backend, device=args.device, threads=args.threads)
+        backend = load_backend(model, backend=args.backend, device=args.device, threads=args.threads,
+                               precision=args.precision)  # fmt: skip
     except BackendError as error:
         raise CommandError(str(error)) from None
     device = getattr(backend, "device", "cpu")
     threads = f", {backend.threads} threads" if backend.threads else ""
-    print(f"backend: {backend.name} on {device}{threads}", file=sys.stderr)
+    print(f"backend: {backend.name} on {device}{threads}, {backend.precision}", file=sys.stderr)
     return StyleTransferSession(model, backend)
 
 

@@ -1,6 +1,6 @@
 """Speed of the Blender extension, end to end in Blender (the PyPI bpy module): read the action -> new action written.
 
-    python scripts/bench_blender.py [--backend onnx] [--frames 300] [--steps 50] [--repeat 3] [--threads N]
+    python scripts/bench_blender.py [--backend onnx|onnx_int8] [--frames 300] [--steps 50] [--repeat 3] [--threads N]
 
 The content is a real 30 fps Bandai Namco walk cropped to ``--frames`` frames (its action's manual frame range),
 the style another walk, both imported with Blender's own BVH importer (from ``../shared/data``, or ``--content`` /
@@ -36,7 +36,7 @@ def _clips(args: argparse.Namespace) -> tuple[str, str]:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    parser.add_argument("--backend", default="onnx", choices=["auto", "onnx", "torch"])
+    parser.add_argument("--backend", default="onnx", choices=["auto", "onnx", "onnx_int8", "torch"])
     parser.add_argument("--frames", type=int, default=300)
     parser.add_argument("--steps", type=int, default=50)
     parser.add_argument("--repeat", type=int, default=3)
@@ -89,7 +89,7 @@ def main() -> None:
     live.remember(scene.name, job, job.output_name)
     live_s = min(live.apply(scene.name, g) for g in (3.0, 3.5, 4.0))
 
-    backend = type(job.session.backend).__name__
+    backend = f"{type(job.session.backend).__name__} {job.session.backend.precision}"
     print(f"Blender {bpy.app.version_string}, {backend}, {os.cpu_count()} CPUs, {args.frames} frames at {fps:g} fps "
           f"({args.frames / fps:.1f} s), {args.steps} steps, guidance {request.guidance}")  # fmt: skip
     print(f"transfer_style end to end: first call {times[0]:.2f} s (model loading included), "

@@ -94,6 +94,8 @@ def evaluate(args: argparse.Namespace) -> dict[str, Any]:
 
     from tqdm import tqdm
 
+    from ..model_files import ModelFolder
+    from ..runtime.onnx_backend import has_onnx_files
     from .clips import open_clips
     from .evaluator import BASELINE_ROW, DEFAULT_ROW, Evaluator, RowSpec, canonical_joints, full_rows, quick_rows
     from .networks_io import EVAL_MODEL_DIR, AdaINTransfer, MotionClassifiers
@@ -102,7 +104,9 @@ def evaluate(args: argparse.Namespace) -> dict[str, Any]:
 
     started = time.perf_counter()
     ablations = {} if args.quick else _ablations(args.ablation)
-    rows = quick_rows() if args.quick else full_rows(list(ablations))
+    ours = None if args.model == "default" else Path(args.model)
+    int8 = has_onnx_files(ModelFolder.load(ours), "int8")
+    rows = quick_rows() if args.quick else full_rows(list(ablations), int8=int8)
     count = args.pairs or (QUICK_PAIRS if args.quick else DEFAULT_PAIRS)
     networks = args.networks or EVAL_MODEL_DIR
     classifiers, baseline = MotionClassifiers(networks), AdaINTransfer(networks)
@@ -112,7 +116,7 @@ def evaluate(args: argparse.Namespace) -> dict[str, Any]:
     pairs = make_pairs(usable, count, classifiers.contents, classifiers.styles, seed=args.seed, split=args.split)
     per_cell = QUICK_REFERENCE_PER_CELL if args.quick else REFERENCE_PER_CELL
     references = reference_clips(usable, pairs, per_cell, seed=args.seed, split=other_split)
-    models = {"ours": None if args.model == "default" else Path(args.model), **ablations}
+    models = {"ours": ours, **ablations}
     evaluator = Evaluator(clips, classifiers, baseline, models, seed=args.seed, backend=args.backend,
                           device=args.device)  # fmt: skip
 

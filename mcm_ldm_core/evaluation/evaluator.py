@@ -49,11 +49,12 @@ class RowSpec:
     steps: int | None = None
     trajectory: str | None = None
     foot_lock: bool | None = None
+    precision: str = "float32"  # "int8": the ONNX backend's int8 sampling graphs
 
 
 def model_row(name: str, group: str, model: str, guidance: float = 2.5, steps: int = 50, trajectory: str = "keep",
-              foot_lock: bool = True) -> RowSpec:  # fmt: skip
-    return RowSpec(name, "model", group, model, guidance, steps, trajectory, foot_lock)
+              foot_lock: bool = True, precision: str = "float32") -> RowSpec:  # fmt: skip
+    return RowSpec(name, "model", group, model, guidance, steps, trajectory, foot_lock, precision)
 
 
 REFERENCE_ROWS = (
@@ -73,6 +74,7 @@ OURS_ROWS = (
     model_row("ours 10 steps (fast preview)", "ours", "ours", steps=10),
 )
 GUIDANCE_CURVE = ("ours g 1.0", DEFAULT_ROW, "ours g 4.0")  # the SRA/CRA trade-off plot
+INT8_ROW = model_row("ours int8 (ONNX)", "ours", "ours", precision="int8")  # the shipped defaults at int8
 
 
 def ablation_rows(labels: Sequence[str]) -> list[RowSpec]:
@@ -80,8 +82,9 @@ def ablation_rows(labels: Sequence[str]) -> list[RowSpec]:
     return [model_row(f"{label} (trajectory model)", "ablation", label, trajectory="model") for label in labels]
 
 
-def full_rows(ablations: Sequence[str]) -> list[RowSpec]:
-    return [*REFERENCE_ROWS, BASELINE_ROW, *OURS_ROWS, *ablation_rows(ablations)]
+def full_rows(ablations: Sequence[str], int8: bool = False) -> list[RowSpec]:
+    """Every row; `INT8_ROW` with ``int8`` (our model has int8 graphs)."""
+    return [*REFERENCE_ROWS, BASELINE_ROW, *OURS_ROWS, *([INT8_ROW] if int8 else []), *ablation_rows(ablations)]
 
 
 def quick_rows() -> list[RowSpec]:
@@ -133,24 +136,26 @@ def canonical_joints(features: np.ndarray) -> np.ndarray:
 
 class Evaluator:
     """Scores rows on pairs. ``models``: key -> model folder (``ours`` and each ablation's label); ``backend`` and
-    ``device`` pick each model's backend as the pipeline does (``load_backend``)."""
+    ``device`` pick each model's backend as the pipeline does (``load_backend``); an int8 row runs on ONNX."""
 
     def __init__(self, clips: ClipSource, classifiers: MotionClassifiers, baseline: AdaINTransfer | None,
                  models: dict[str, Path | str | None], seed: int = 0, backend: str = "auto",
                  device: str = "auto"):  # fmt: skip
         self.clips, self.classifiers, self.baseline = clips, classifiers, baseline
         self.models, self.seed, self.backend, self.device = models, seed, backend, device
-        self._sessions: dict[str, StyleTransferSession] = {}
+        self._sessions: dict[tuple[str, str], StyleTransferSession] = {}  # (model key, precision) -> session
 
-    def _session(self, key: str) -> StyleTransferSession:
+    def _session(self, key: tuple[str, str]) -> StyleTransferSession:
         if key not in self._sessions:
-            self._sessions[key] = StyleTransferSession(self.models[key], device=self.device, backend_name=self.backend)
+            model, precision = key
+            self._sessions[key] = StyleTransferSession(self.models[model], device=self.device,
+                                                       backend_name=self.backend, precision=precision)  # fmt: skip
         return self._sessions[key]
 
     def backends(self) -> dict[str, str]:
-        """The backend each model ran on so far (its ``name``)."""
-        return {key: getattr(session.backend, "name", type(session.backend).__name__)
-                for key, session in self._sessions.items()}  # fmt: skip
+        """The backend each model ran on so far (its ``name``; models at int8 are keyed ``<model> int8``)."""
+        return {model if precision == "float32" else f"{model} {precision}": session.backend.name
+                for (model, precision), session in self._sessions.items()}  # fmt: skip
 
     def score(self, joints_m: np.ndarray, content_joints_m: np.ndarray, seconds: float | None) -> Sample:
         label = self.classifiers.classify(joints_m)
@@ -180,7 +185,7 @@ class Evaluator:
             content = self.clips.features(pair.content)
             style = self.clips.features(pair.style)
             content_joints = canonical_joints(content)
-            prepared: dict[str, float] = {}
+            prepared: dict[tuple[str, str], float] = {}
             for result in results:
                 joints, seconds = self._output(result.spec, pair, content, style, prepared)
                 result.samples.append(self.score(joints, content_joints, seconds))
@@ -191,7 +196,7 @@ class Evaluator:
         return results, kept
 
     def _output(self, spec: RowSpec, pair: Pair, content: np.ndarray, style: np.ndarray,
-                prepared: dict[str, float]) -> tuple[np.ndarray, float | None]:  # fmt: skip
+                prepared: dict[tuple[str, str], float]) -> tuple[np.ndarray, float | None]:  # fmt: skip
         """The row's output joints for one pair and the seconds it took (None for copies)."""
         if spec.kind == "real":
             return canonical_joints(self.clips.features(pair.reference)), None
@@ -206,11 +211,12 @@ class Evaluator:
             joints = self.baseline.transfer(content, style)
             return joints, time.perf_counter() - begin
         assert spec.model is not None
-        session = self._session(spec.model)
-        if spec.model not in prepared:  # one prepare per pair and model; every row of the model pays for it
+        key = (spec.model, spec.precision)
+        session = self._session(key)
+        if key not in prepared:  # one prepare per pair and session; every row of the session pays for it
             session.prepare(content, style)
-            prepared[spec.model] = time.perf_counter() - begin
+            prepared[key] = time.perf_counter() - begin
             begin = time.perf_counter()
         result = session.run(spec.guidance, self.seed + pair.index, spec.steps, trajectory=spec.trajectory or "keep",
                              foot_lock=bool(spec.foot_lock))  # fmt: skip
-        return result.joints, prepared[spec.model] + time.perf_counter() - begin
+        return result.joints, prepared[key] + time.perf_counter() - begin

@@ -18,6 +18,7 @@ from ..model_files import ModelFolder
 
 BACKENDS = ("auto", "onnx", "torch")
 DEVICES = ("auto", "cpu", "cuda")
+PRECISIONS = ("float32", "int8")  # int8: the ONNX backend only (see onnx_backend.PRECISIONS)
 
 
 class BackendError(RuntimeError):
@@ -28,6 +29,7 @@ class BackendError(RuntimeError):
 class Backend(Protocol):
     name: str
     threads: int | None  # CPU threads the backend computes with (None on a GPU)
+    precision: str  # "float32", or "int8" (the ONNX backend's quantized sampling graphs)
 
     def encode_motion(self, feats: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """VAE encoder: features (B, W, 263) -> mu, logvar (B, N, L)."""
@@ -80,13 +82,14 @@ def _torch_sees_cuda() -> bool:
 
 
 def load_backend(model: ModelFolder | str | Path | None = None, backend: str = "auto", device: str = "auto",
-                 threads: int | None = None) -> Backend:  # fmt: skip
+                 threads: int | None = None, precision: str = "float32") -> Backend:  # fmt: skip
     """The backend for ``model`` (a `ModelFolder`, a model folder path, or None for the shipped model).
 
     ``backend``: ``"onnx"`` (onnxruntime, CPU only), ``"torch"``, or ``"auto"``: torch on CUDA when torch imports
     and sees a GPU, else ONNX on the CPU when the model folder has ONNX graphs, else torch on the CPU.
     ``device``: ``"auto"``, ``"cpu"`` or ``"cuda"`` (``"cuda"`` means torch). ``threads``: CPU threads (onnxruntime
-    intra-op threads, or torch's thread count); None keeps the runtime's default.
+    intra-op threads, or torch's thread count); None keeps the runtime's default. ``precision``: ``"float32"``, or
+    ``"int8"``, which only the ONNX backend runs (``"auto"`` then means ONNX).
     Raises `ModelNotFoundError` for a missing or broken model, `BackendError` when it cannot run here.
     """
     if backend not in BACKENDS:
@@ -95,9 +98,15 @@ def load_backend(model: ModelFolder | str | Path | None = None, backend: str = "
         raise BackendError(f"unknown device {device!r} (use {', '.join(DEVICES)})")
     if threads is not None and threads < 1:
         raise BackendError(f"threads must be at least 1, got {threads}")
+    if precision not in PRECISIONS:
+        raise BackendError(f"unknown precision {precision!r} (use {', '.join(PRECISIONS)})")
     folder = model if isinstance(model, ModelFolder) else ModelFolder.load(model)
     if backend == "onnx" and device == "cuda":
         raise BackendError("the ONNX backend runs on the CPU only; use --backend torch for --device cuda")
+    if precision == "int8":
+        if backend == "torch" or device == "cuda":
+            raise BackendError("int8 runs on the ONNX backend (CPU) only; use --precision float32 with torch or cuda")
+        backend = "onnx"
     if backend == "auto":
         from .onnx_backend import has_onnx_files
 
@@ -112,7 +121,7 @@ def load_backend(model: ModelFolder | str | Path | None = None, backend: str = "
     if backend == "onnx":
         from .onnx_backend import OnnxBackend
 
-        return OnnxBackend(folder, threads=threads)
+        return OnnxBackend(folder, threads=threads, precision=precision)
     try:
         from .torch_backend import TorchBackend
     except BackendError as error:

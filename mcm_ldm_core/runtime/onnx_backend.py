@@ -17,7 +17,7 @@ import numpy as np
 
 from ..config import ModelConfig
 from ..model_files import ModelFolder, ModelNotFoundError
-from .backend import BackendError, check_guidance_argument
+from .backend import PRECISIONS, BackendError, check_guidance_argument
 
 ONNX_FILES = {
     "vae_encoder": "vae_encoder.onnx",
@@ -30,6 +30,8 @@ ONNX_FILES = {
 
 
 SAMPLING_GRAPHS = ("content_encoder", "denoiser")  # the graphs run at every sampling step
+# Precisions (backend.PRECISIONS): float32, every graph as exported (agrees with the torch backend); int8, the
+# sampling graphs' matrix products in integers (mcm_ldm_core.onnx_int8: faster, not the torch backend's numbers).
 
 WEIGHTS_METADATA_KEY = "mcm_ldm.weights"  # graph metadata: "<safetensors file>:<sha256 of its header>"
 
@@ -48,10 +50,17 @@ def graph_names(config: ModelConfig) -> list[str]:
     return [name for name in ONNX_FILES if not (config.denoiser.guidance_input and name == "content_encoder")]
 
 
-def has_onnx_files(folder: ModelFolder) -> bool:
-    """Whether ``folder`` holds every exported graph of its model."""
+def graph_file(graph: str, precision: str) -> str:
+    """The file name of ``graph`` (a key of `ONNX_FILES`) at ``precision``: ``<graph>_int8.onnx`` for a sampling
+    graph at int8, else the float32 graph's."""
+    name = ONNX_FILES[graph]
+    return name.replace(".onnx", "_int8.onnx") if precision == "int8" and graph in SAMPLING_GRAPHS else name
+
+
+def has_onnx_files(folder: ModelFolder, precision: str = "float32") -> bool:
+    """Whether ``folder`` holds every exported graph of its model at ``precision``."""
     return folder.path is not None and all(
-        (folder.path / ONNX_FILES[name]).is_file() for name in graph_names(folder.config)
+        (folder.path / graph_file(name, precision)).is_file() for name in graph_names(folder.config)
     )
 
 
@@ -120,19 +129,28 @@ class OnnxBackend:
     name = "onnx"
     device = "cpu"
 
-    def __init__(self, model: ModelFolder | str | Path, threads: int | None = None):
+    def __init__(self, model: ModelFolder | str | Path, threads: int | None = None, precision: str = "float32"):
+        """``precision``: one of `PRECISIONS` (float32 by default)."""
         try:
             import onnxruntime as ort
         except ImportError as error:  # pragma: no cover - a dependency of the package
             raise BackendError(f"the ONNX backend needs onnxruntime ({error})") from None
         if threads is not None and threads < 1:
             raise BackendError(f"threads must be at least 1, got {threads}")
+        if precision not in PRECISIONS:
+            raise BackendError(f"unknown precision {precision!r} (use {', '.join(PRECISIONS)})")
         folder = model if isinstance(model, ModelFolder) else ModelFolder.load(model)
         if not has_onnx_files(folder):
             raise BackendError(
                 f"the model at {folder.path} has no ONNX graphs; write them with "
                 f"`mcm-ldm export onnx --model {folder.path}`, or use --backend torch"
             )
+        if not has_onnx_files(folder, precision):
+            raise BackendError(
+                f"the model at {folder.path} has no {precision} graphs; write them with "
+                f"`mcm-ldm export onnx --model {folder.path}`, or use --precision float32"
+            )
+        self.precision = precision
         assert folder.path is not None
         self.threads, spin = thread_plan(threads)
         # Only the graphs called back to back in the sampling loop spin: a spinning pool left behind by the
@@ -142,7 +160,7 @@ class OnnxBackend:
         self.guidance_input = folder.config.denoiser.guidance_input
         self._sessions = {}
         for graph in graph_names(folder.config):
-            path = folder.path / ONNX_FILES[graph]
+            path = folder.path / graph_file(graph, precision)
             options = looped if graph in SAMPLING_GRAPHS else once
             try:
                 self._sessions[graph] = ort.InferenceSession(str(path), options, providers=["CPUExecutionProvider"])

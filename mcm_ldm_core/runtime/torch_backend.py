@@ -52,6 +52,7 @@ class TorchBackend:
     """Runs the three networks of a model folder with torch (``inference_mode``, eval, float32)."""
 
     name = "torch"
+    precision = "float32"
 
     def __init__(self, model: ModelFolder | str | Path, device: str = "cpu", threads: int | None = None):
         """``threads``: torch's CPU thread count (process-wide, ``torch.set_num_threads``); None keeps it."""

@@ -465,8 +465,12 @@ def scenario_installed(out: dict, zip_path: str, content: str, style: str) -> No
     result = bpy.ops.mcm_ldm.transfer_style(style_action="old", steps=10)
     out["result"] = sorted(result)
     out["assigned"] = walker.animation_data.action.name
+    result = bpy.ops.mcm_ldm.transfer_style(content_action="walk", style_action="old", steps=10, backend="onnx_int8",
+                                            output_name="walk_int8")  # fmt: skip
+    out["int8_result"] = sorted(result)
+    out["int8_assigned"] = walker.animation_data.action.name
     engine = importlib.import_module(package + ".engine")
-    out["backend"] = [type(backend).__name__ for _, backend in engine._loaded.values()]
+    out["backend"] = [(type(backend).__name__, backend.precision) for _, backend in engine._loaded.values()]
     out["presets_folder"] = str(importlib.import_module(package + ".mapping_store").presets_folder())
 
 

@@ -125,7 +125,7 @@ def test_panel_settings_and_mapping_presets(blender_python: str, clip_paths: dic
     out = run_scenario(blender_python, "panel", clip_paths["walk"], tmp_path=tmp_path)
     assert out["panel"] == {"category": "Style Transfer", "space": "VIEW_3D", "region": "UI"}
     assert out["guidance"] == [2.5, 0.0, 6.0]
-    assert out["backends"] == ["auto", "onnx", "torch"]
+    assert out["backends"] == ["auto", "onnx", "onnx_int8", "torch"]
     assert out["style_sources"] == ["ACTION", "PRESET", "MIX"]
     assert "elderly" in out["presets"]
     for prop in ("content_object", "content_action", "style_source", "style_action", "guidance", "live", "steps",
@@ -196,5 +196,6 @@ def test_installed_extension_runs_its_own_code(
     for key in ("addon_file", "core_file", "retarget_file"):
         assert out[key].startswith(user) and str(REPO_ROOT) not in out[key], (key, out[key])
     assert out["result"] == ["FINISHED"] and out["assigned"] == "walk__old"
-    assert out["backend"] == ["OnnxBackend"]  # no torch in the extension
+    assert out["int8_result"] == ["FINISHED"] and out["int8_assigned"] == "walk_int8"
+    assert out["backend"] == [["OnnxBackend", "float32"], ["OnnxBackend", "int8"]]  # no torch in the extension
     assert out["presets_folder"].startswith(user)
