@@ -9,7 +9,7 @@ it was made from, so the backend refuses it once the weights change.
 
 int8 results are not the torch backend's: on the shipped model the joints differ from float32 by 1-2 mm on average
 and up to a few centimetres, with the same evaluation scores (docs/evaluation.md). float32 stays the default. The
-speed-up (1.6x per sampling step here) was measured on a CPU with AVX-512 VNNI and AMX; older CPUs gain less.
+speed-up (1.6x per sampling step here) was measured on a CPU with AVX-512 VNNI and AMX; other CPUs may gain less.
 Needs onnx and onnxruntime's quantization tools (export only).
 """
 
