@@ -148,8 +148,9 @@ class Evaluator:
     def _session(self, key: tuple[str, str]) -> StyleTransferSession:
         if key not in self._sessions:
             model, precision = key
-            self._sessions[key] = StyleTransferSession(self.models[model], device=self.device,
-                                                       backend_name=self.backend, precision=precision)  # fmt: skip
+            backend, device = (self.backend, self.device) if precision == "float32" else ("onnx", "cpu")
+            self._sessions[key] = StyleTransferSession(self.models[model], device=device, backend_name=backend,
+                                                       precision=precision)  # fmt: skip
         return self._sessions[key]
 
     def backends(self) -> dict[str, str]:

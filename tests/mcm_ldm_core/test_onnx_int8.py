@@ -115,3 +115,14 @@ def test_shipped_int8_graph_is_current_and_close_to_float32() -> None:
     100 validation pairs: the same evaluation scores as float32, docs/evaluation.md)."""
     float32, int8 = _transfer(DEFAULT_MODEL_DIR, "float32"), _transfer(DEFAULT_MODEL_DIR, "int8")
     assert np.linalg.norm(int8 - float32, axis=-1).mean() < 0.01
+
+
+def test_evaluation_adds_an_int8_row_that_runs_on_onnx(tiny_int8: Path) -> None:
+    from mcm_ldm_core.evaluation.evaluator import INT8_ROW, Evaluator, full_rows
+
+    assert INT8_ROW in full_rows([], int8=True) and INT8_ROW not in full_rows([])
+    evaluator = Evaluator(None, None, None, {"ours": tiny_int8}, backend="torch")  # clips and networks unused here
+    int8 = evaluator._session(("ours", INT8_ROW.precision)).backend
+    assert (int8.name, int8.precision) == ("onnx", "int8")
+    assert evaluator._session(("ours", "float32")).backend.name == "torch"
+    assert evaluator.backends() == {"ours int8": "onnx", "ours": "torch"}
