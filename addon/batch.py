@@ -1,6 +1,6 @@
 """Headless batch: stylize many actions of a .blend with one style.
 
-    blender -b scene.blend -c mcm_ldm batch --style-action old --actions 'walk*' [--guidance 2.5] [--save]
+    blender -b scene.blend -c mcm_ldm batch --style-action old --actions 'walk*' [--guidance G] [--save]
     blender -b scene.blend --python-expr "import sys, bl_ext.user_default.mcm_ldm_style_transfer.batch as b; \
 sys.exit(b.main(['batch', '--style-preset', 'proud', '--actions', 'walk*']))"
 
@@ -19,8 +19,11 @@ from pathlib import Path
 
 import bpy
 
+from mcm_ldm_core.model_files import ModelFolder, ModelNotFoundError
+from mcm_ldm_core.options import OptionsError, SamplingOptions
+
+from . import engine, properties
 from . import job as transfer_job
-from . import properties
 
 COMMAND = "mcm_ldm"
 _handles: list[object] = []  # the registered command line handle
@@ -36,11 +39,13 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument("--style-object", default="", help="the armature the style action plays on (default: found)")
     parser.add_argument("--actions", required=True, help="content actions: a name or a shell pattern ('walk*')")
     parser.add_argument("--object", default="", help="the content armature (default: each action's own)")
-    parser.add_argument("--guidance", type=float, default=2.5)
-    parser.add_argument("--steps", type=int, default=50)
-    parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--backend", choices=[item[0] for item in properties.BACKEND_ITEMS], default="auto")
-    parser.add_argument("--trajectory", choices=[item[0] for item in properties.TRAJECTORY_ITEMS], default="keep")
+    parser.add_argument("--guidance", type=float, default=None, help="guidance scale (default: the model's)")
+    parser.add_argument("--strength", type=float, default=None, help="edit strength in (0, 1] (default: the model's)")
+    parser.add_argument("--steps", type=int, default=None, help="DDIM steps (default: the model's)")
+    parser.add_argument("--seed", type=int, default=None, help="random seed (default 0)")
+    parser.add_argument("--backend", choices=list(engine.BACKEND_CHOICES), default=None, help="default: auto")
+    parser.add_argument("--trajectory", choices=[item[0] for item in properties.TRAJECTORY_ITEMS], default=None,
+                        help="keep (default) or model")  # fmt: skip
     parser.add_argument("--no-foot-lock", action="store_true")
     parser.add_argument("--report", help="where to write the JSON report (default: beside the .blend file)")
     parser.add_argument("--save", action="store_true", help="save the .blend file afterwards")
@@ -60,11 +65,22 @@ def _owner(action_name: str, fallback: str) -> str:
     return transfer_job.owner(bpy.data.actions[action_name], armatures[0]).name if armatures else ""
 
 
-def run(args: argparse.Namespace) -> dict:
-    """Transfer every matching action; returns the report (also written as JSON)."""
+def sampling_options(args: argparse.Namespace, model_dir: str, threads: int | None) -> SamplingOptions:
+    """The options the arguments ask for, on the model's defaults (`OptionsError`/`ModelNotFoundError` if not)."""
+    config = ModelFolder.load(model_dir or None).config
+    backend, precision = engine.BACKEND_CHOICES[args.backend] if args.backend else (None, None)
+    return SamplingOptions.defaults(
+        config, guidance=args.guidance, strength=args.strength, steps=args.steps, seed=args.seed,
+        trajectory=args.trajectory, foot_lock=False if args.no_foot_lock else None, backend=backend,
+        precision=precision, threads=threads,
+    ).validate(config)  # fmt: skip
+
+
+def run(args: argparse.Namespace, options: SamplingOptions) -> dict:
+    """Transfer every matching action with ``options``; returns the report (also written as JSON)."""
     results = {action.name for action in bpy.data.actions if transfer_job.RESULT_PROPERTY in action}
     names = [n for n in transfer_job.matching_actions(args.actions) if n != args.style_action and n not in results]
-    model_dir, threads = properties.preferences(bpy.context)
+    model_dir, _ = properties.preferences(bpy.context)
     entries = []
     for k, name in enumerate(names, start=1):
         begin = time.perf_counter()
@@ -75,13 +91,7 @@ def run(args: argparse.Namespace) -> dict:
             style_object=args.style_object,
             style_action=args.style_action or "",
             style_preset=args.style_preset or "",
-            guidance=args.guidance,
-            steps=args.steps,
-            seed=args.seed,
-            trajectory=args.trajectory,
-            foot_lock=not args.no_foot_lock,
-            backend=args.backend,
-            threads=threads,
+            options=options,
             model_dir=model_dir,
         )
         entry = {"action": name, "object": request.content_object}
@@ -101,7 +111,8 @@ def run(args: argparse.Namespace) -> dict:
         "blend": bpy.data.filepath,
         "pattern": args.actions,
         "style": args.style_action or args.style_preset,
-        "guidance": args.guidance,
+        "options": {name: getattr(options, name) for name in ("guidance", "strength", "steps", "seed", "trajectory",
+                                                              "foot_lock", "backend", "precision")},  # fmt: skip
         "actions": entries,
         "succeeded": len(entries) - len(failed),
         "failed": len(failed),
@@ -118,7 +129,13 @@ def main(argv: list[str]) -> int:
         args = _parser().parse_args(argv[1:])
     except SystemExit as exit_request:  # --help or a usage error: argparse has printed it
         return int(exit_request.code or 0)
-    report = run(args)
+    model_dir, threads = properties.preferences(bpy.context)
+    try:
+        options = sampling_options(args, model_dir, threads)
+    except (OptionsError, ModelNotFoundError) as error:
+        print(f"mcm_ldm batch: error: {error}", file=sys.stderr)
+        return 2
+    report = run(args, options)
     report_path = Path(args.report) if args.report else _default_report()
     temporary = report_path.with_suffix(report_path.suffix + ".tmp")
     temporary.write_text(json.dumps(report, indent=2), encoding="utf-8")

@@ -5,11 +5,13 @@ from __future__ import annotations
 import threading
 from pathlib import Path
 
-from mcm_ldm_core.model_files import ModelFolder
+from mcm_ldm_core.config import ModelConfig
+from mcm_ldm_core.model_files import ModelFolder, ModelNotFoundError
+from mcm_ldm_core.options import SamplingOptions
 from mcm_ldm_core.pipeline import StyleTransferSession
 from mcm_ldm_core.runtime import Backend, load_backend
 
-# The add-on's backend choices (properties.BACKEND_ITEMS) -> (load_backend's backend, precision).
+# The add-on's backend choices (properties.BACKEND_ITEMS) -> (SamplingOptions.backend, SamplingOptions.precision).
 BACKEND_CHOICES = {
     "auto": ("auto", "float32"),
     "onnx": ("onnx", "float32"),
@@ -18,29 +20,87 @@ BACKEND_CHOICES = {
 }
 
 _lock = threading.Lock()
-_loaded: dict[tuple[str, str, int | None], tuple[ModelFolder, Backend]] = {}
+_loaded: dict[tuple[str, str, str, int | None], tuple[ModelFolder, Backend]] = {}
 _presets: dict[str, list[str]] = {}  # model folder -> its style preset names
 
 
-def model_and_backend(model_dir: str, backend: str, threads: int | None) -> tuple[ModelFolder, Backend]:
-    """The model folder (``""``: the shipped one) and a backend for it (a key of `BACKEND_CHOICES`).
+def bundled_config() -> ModelConfig:
+    """The shipped model's configuration (the configuration's own defaults when no model is bundled)."""
+    try:
+        return ModelFolder.load(None).config
+    except (ModelNotFoundError, ValueError):
+        return ModelConfig()
 
-    Raises `ModelNotFoundError` for a missing or broken model, `BackendError` when the backend cannot run here.
+
+def bundled_defaults() -> SamplingOptions:
+    """The shipped model's default options (what the properties are registered with)."""
+    return SamplingOptions.defaults(bundled_config())
+
+
+def backend_choice(options: SamplingOptions) -> str:
+    """The key of `BACKEND_CHOICES` that ``options`` name."""
+    return next(k for k, v in BACKEND_CHOICES.items() if v == (options.backend, options.precision))
+
+
+def model_and_backend(model_dir: str, options: SamplingOptions) -> tuple[ModelFolder, Backend]:
+    """The model folder (``""``: the shipped one) and a backend for it, as ``options`` ask (checked first).
+
+    Raises `ModelNotFoundError` for a missing or broken model, `OptionsError` for options the model refuses,
+    `BackendError` when the backend cannot run here.
     """
-    key = (model_dir, backend, threads)
+    key = (model_dir, options.backend, options.precision, options.threads)
     with _lock:
         if key not in _loaded:
             folder = ModelFolder.load(Path(model_dir) if model_dir else None)
-            name, precision = BACKEND_CHOICES[backend]
-            _loaded[key] = (folder, load_backend(folder, backend=name, device="auto", threads=threads,
-                                                 precision=precision))  # fmt: skip
-        return _loaded[key]
+            options.validate(folder.config)
+            _loaded[key] = (folder, load_backend(folder, backend=options.backend, device=options.device,
+                                                 threads=options.threads, precision=options.precision))  # fmt: skip
+        folder, backend = _loaded[key]
+    options.validate(folder.config)
+    return folder, backend
 
 
-def new_session(model_dir: str, backend: str, threads: int | None) -> StyleTransferSession:
-    """A fresh session (its own cached conditions) on the shared model and backend."""
-    folder, runtime = model_and_backend(model_dir, backend, threads)
-    return StyleTransferSession(folder, runtime)
+def new_session(model_dir: str, options: SamplingOptions) -> StyleTransferSession:
+    """A fresh session (its own cached conditions) on the shared model and backend, with ``options``."""
+    folder, runtime = model_and_backend(model_dir, options)
+    return StyleTransferSession(folder, runtime, options=options)
+
+
+_warm_ups: dict[tuple[str, str, str, int | None], threading.Thread] = {}  # what is warmed up (or warming)
+
+
+def warm_up_in_background(model_dir: str, options: SamplingOptions) -> threading.Thread | None:
+    """Load the model and backend ``options`` name, and run one tiny transfer, in a daemon thread, once per
+    (model folder, backend, precision, threads): so the first Transfer Style pays neither for loading nor for
+    first-call set-up. Not for the torch backend (importing torch takes seconds); ``auto`` never imports torch
+    without an NVIDIA driver. Returns the thread (None when there is nothing to warm). Errors are left for the
+    transfer itself to report."""
+    if options.backend == "torch":
+        return None
+    key = (model_dir, options.backend, options.precision, options.threads)
+    with _lock:
+        if key in _warm_ups:
+            return _warm_ups[key]
+        thread = threading.Thread(target=_warm_up, args=(model_dir, options), name="mcm_ldm warm-up", daemon=True)
+        _warm_ups[key] = thread
+    thread.start()
+    return thread
+
+
+WARM_UP_SECONDS = 1.0  # the tiny transfer's content length
+WARM_UP_STEPS = 2
+
+
+def _warm_up(model_dir: str, options: SamplingOptions) -> None:
+    from mcm_ldm_core.demo_clip import demo_walk
+
+    try:
+        session = new_session(model_dir, options.replace(steps=WARM_UP_STEPS, strength=1.0))
+        if session.model.style_presets:
+            session.prepare(demo_walk(duration_s=WARM_UP_SECONDS), sorted(session.model.style_presets)[0])
+            session.run()
+    except Exception:  # noqa: BLE001 - a warm-up that fails leaves the error to the transfer that needs it
+        return
 
 
 def preset_names(model_dir: str = "") -> list[str]:
@@ -59,3 +119,4 @@ def forget() -> None:
     with _lock:
         _loaded.clear()
         _presets.clear()
+        _warm_ups.clear()

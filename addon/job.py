@@ -11,21 +11,24 @@ from __future__ import annotations
 
 import fnmatch
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import bpy
 import numpy as np
 
 from mcm_ldm_core.model_files import ModelNotFoundError
+from mcm_ldm_core.options import OptionsError, SamplingOptions
 from mcm_ldm_core.pipeline import MIN_CONTENT_FRAMES, StyleTransferSession, TransferResult
 from mcm_ldm_core.runtime import BackendError
 from retarget.mapping import JointMap, MappingError
 from retarget.resample import resampled_times_s
-from retarget.retarget import SMPL_FPS, RetargetError, from_smpl22, to_smpl22
+from retarget.canonical import rig_to_smpl22, smpl22_to_rig
+from retarget.retarget import SMPL_FPS, RetargetError
 
 from . import animdata, engine, mapping_store, rig_io
 
 RESULT_PROPERTY = "mcm_ldm_source"  # custom property marking the actions this add-on wrote (content and style)
+CONTROLS_PROPERTY = "mcm_ldm_controls"  # how the result was fitted to the rig, in words (rig_io.fit_result)
 CONTACT_PROPERTIES = ("foot_contact_L", "foot_contact_R")
 CONTACT_MARKERS = (("L_down", "L_up"), ("R_down", "R_up"))
 STYLE_KINDS = ("ACTION", "PRESET", "MIX")
@@ -52,14 +55,8 @@ class Request:
     style_action: str = ""
     style_preset: str = ""
     mix_weight: float = 0.5  # MIX: the preset's share of the style
-    guidance: float = 2.5
-    steps: int = 50
-    seed: int = 0
-    trajectory: str = "keep"
-    foot_lock: bool = True
+    options: SamplingOptions = field(default_factory=engine.bundled_defaults)  # checked against the loaded model
     output_name: str = ""
-    backend: str = "auto"
-    threads: int | None = None
     model_dir: str = ""
 
 
@@ -74,6 +71,7 @@ class Job:
     content_map: JointMap
     content: rig_io.SampledMotion
     content_joints: np.ndarray  # (T20, 22, 3) metres, 20 fps
+    rest_frame: int | None  # the content frame (index into content.frames) taken as the rig's reference pose
     style: list[str | np.ndarray]  # preset names and/or SMPL-22 joints (T, 22, 3) at 20 fps
     style_weights: list[float] | None
     written_bones: list[str]  # the bones keyed in the result: the mapped ones and those the content animates
@@ -118,16 +116,30 @@ def _animated_bones(action: bpy.types.Action) -> set[str]:
     return {path.split('"')[1] for path in paths if path.startswith("pose.bones[")}
 
 
+def rest_frame_index(obj: bpy.types.Object, start: int, end: int, action_name: str) -> int | None:
+    """The armature's chosen reference pose as a frame index into an action's frames ``start..end`` (None: the
+    armature's rest pose); `TransferError` when the chosen scene frame lies outside them."""
+    if obj.data.mcm_ldm_rest_source != "FRAME":
+        return None
+    frame = obj.data.mcm_ldm_rest_frame
+    if not start <= frame <= end:
+        raise TransferError(f"the rest frame {frame} of {obj.name!r} is outside action {action_name!r} "
+                            f"(frames {start}-{end}): pick a frame of it, or the rest pose")  # fmt: skip
+    return frame - start
+
+
 def smpl22_joints(
-    context: bpy.types.Context, obj: bpy.types.Object, action: bpy.types.Action, what: str
-) -> tuple[rig_io.ArmatureRig, JointMap, rig_io.SampledMotion, np.ndarray]:
-    """Map ``obj``, evaluate ``action`` on it, and convert to SMPL-22 joints (T, 22, 3) at 20 fps."""
+    context: bpy.types.Context, obj: bpy.types.Object, action: bpy.types.Action, what: str, skeleton: str
+) -> tuple[rig_io.ArmatureRig, JointMap, rig_io.SampledMotion, np.ndarray, int | None]:
+    """Map ``obj``, evaluate ``action`` on it, and convert to SMPL-22 joints (T, 22, 3) at 20 fps in the model's
+    retargeting convention ``skeleton``; also the reference-pose frame index used (canonical only)."""
     rig = rig_io.armature_rig(obj, context.scene)
     try:
         joint_map = mapping_store.joint_map_for(obj, rig)
     except MappingError as error:
         missing = ", ".join(error.missing) if error.missing else str(error)
         raise TransferError(f"cannot map the {what} rig {obj.name!r} to SMPL-22: no bone for {missing}") from None
+    rig = rig_io.retarget_rig(obj, context.scene, rig, joint_map.bones)  # e.g. feet parented to the root
     start, end = animdata.frame_range(action)
     fps = rig_io.scene_fps(context.scene)
     frames_20 = len(resampled_times_s(end - start + 1, fps, SMPL_FPS))
@@ -136,12 +148,14 @@ def smpl22_joints(
             f"the {what} action {action.name!r} is too short: {end - start + 1} frames at {fps:g} fps; at least "
             f"{MIN_CONTENT_FRAMES / SMPL_FPS:g} s is needed"
         )
+    rest_frame = rest_frame_index(obj, start, end, action.name) if skeleton == "canonical" else None
     motion = rig_io.sample_action(context, obj, action, rig)
     try:
-        joints = to_smpl22(motion.positions, rig.rig, joint_map, fps=motion.fps)
+        joints = rig_to_smpl22(skeleton, rig.rig, joint_map, motion.local_rotations, motion.local_translations,
+                               fps=motion.fps, rest_frame=rest_frame)  # fmt: skip
     except RetargetError as error:
         raise TransferError(f"cannot retarget the {what} rig {obj.name!r}: {error}") from None
-    return rig, joint_map, motion, joints
+    return rig, joint_map, motion, joints, rest_frame
 
 
 def style_label(request: Request) -> str:
@@ -162,10 +176,12 @@ def read_job(context: bpy.types.Context, request: Request) -> Job:
     content_obj = _armature(request.content_object, "content")
     content_action = _action(content_obj, request.content_action, "content")
     try:
-        session = engine.new_session(request.model_dir, request.backend, request.threads)
-    except (ModelNotFoundError, BackendError) as error:
+        session = engine.new_session(request.model_dir, request.options)
+    except (ModelNotFoundError, BackendError, OptionsError) as error:
         raise TransferError(str(error)) from None
-    rig, joint_map, motion, joints = smpl22_joints(context, content_obj, content_action, "content")
+    skeleton = session.model.config.skeleton
+    rig, joint_map, motion, joints, rest_frame = smpl22_joints(context, content_obj, content_action, "content",
+                                                               skeleton)  # fmt: skip
     style: list[str | np.ndarray] = []
     if request.style_kind in ("PRESET", "MIX"):
         if request.style_preset not in session.model.style_presets:
@@ -178,7 +194,7 @@ def read_job(context: bpy.types.Context, request: Request) -> Job:
         style_obj = (
             _armature(request.style_object, "style") if request.style_object else owner(style_action, content_obj)
         )
-        style.append(smpl22_joints(context, style_obj, style_action, "style")[3])
+        style.append(smpl22_joints(context, style_obj, style_action, "style", skeleton)[3])
     if request.style_kind in ("PRESET", "MIX"):
         style.append(request.style_preset)
     weights = [1.0 - request.mix_weight, request.mix_weight] if request.style_kind == "MIX" else None
@@ -192,6 +208,7 @@ def read_job(context: bpy.types.Context, request: Request) -> Job:
         content_map=joint_map,
         content=motion,
         content_joints=joints,
+        rest_frame=rest_frame,
         style=style,
         style_weights=weights,
         written_bones=written,
@@ -205,39 +222,46 @@ def compute(job: Job, progress: Progress | None = None) -> TransferResult:
     request = job.request
     try:
         session.prepare(job.content_joints, job.style, job.style_weights)
-        return rerun(job, request.guidance, progress)
+        return session.run(request.options, progress=progress)
     except ValueError as error:
         raise TransferError(str(error)) from None
 
 
-def rerun(job: Job, guidance: float, progress: Progress | None = None, steps: int | None = None) -> TransferResult:
-    """Denoise again from the cached conditions with another guidance (the live slider); ``steps`` overrides the
-    request's step count."""
-    request = job.request
-    return job.session.run(guidance, request.seed, request.steps if steps is None else steps,
-                           trajectory=request.trajectory, foot_lock=request.foot_lock, progress=progress)  # fmt: skip
+def rerun(job: Job, options: SamplingOptions) -> TransferResult:
+    """Denoise again from the cached conditions with other options (the live sliders: guidance, strength)."""
+    try:
+        return job.session.run(options)
+    except ValueError as error:
+        raise TransferError(str(error)) from None
 
 
 # ----------------------------------------------------------------------------------------------------------------
 # Writing
 
 
-def _channels(job: Job, result: TransferResult) -> list[rig_io.BoneChannels]:
+def _channels(job: Job, result: TransferResult) -> tuple[list[rig_io.BoneChannels], rig_io.ControlKeys]:
     content = job.content
     rig = job.content_rig
-    rotations, translations = from_smpl22(
+    rotations, translations = smpl22_to_rig(
+        job.session.model.config.skeleton,
         result.joints,
         rig.rig,
         job.content_map,
+        rest_frame=job.rest_frame,
         fps=SMPL_FPS,
         out_fps=content.fps,
         reference=(content.local_rotations, content.local_translations),
         num_frames=len(content.frames),
     )
+    obj = bpy.data.objects[rig.object_name]
+    # A looping content stays a loop; re-chained feet, IK targets and poles are keyed where the result puts them.
+    rotations, translations, controls = rig_io.fit_result(obj, rig, job.content_map.bones, rotations, translations,
+                                                          content)  # fmt: skip
     basis_rotations, basis_locations = rig_io.pose_basis(rig, rotations, translations)
     pelvis = job.content_map.bones["pelvis"]
-    obj = bpy.data.objects[rig.object_name]
-    return rig_io.bone_channels(obj, rig, basis_rotations, basis_locations, job.written_bones, {pelvis})
+    bones = job.written_bones + [name for name in controls.bones if name not in job.written_bones]
+    located = {pelvis, *controls.bones}
+    return rig_io.bone_channels(obj, rig, basis_rotations, basis_locations, bones, located), controls
 
 
 def contacts_at_frames(job: Job, result: TransferResult) -> np.ndarray:
@@ -272,21 +296,23 @@ def write_result(job: Job, result: TransferResult) -> bpy.types.Action:
     """Write the result as a new action assigned to the content armature; on failure nothing is left behind."""
     obj = bpy.data.objects[job.content_rig.object_name]
     content_action = bpy.data.actions[job.content_action]
-    channels = _channels(job, result)
+    channels, controls = _channels(job, result)
     action = animdata.new_action(job.output_name, obj)
     try:
         frames = job.content.frames.astype(np.float64)
         rig_io.write_channels(action, frames, channels)
         written = {(c.rotation_path.rsplit(".", 1)[0]) for c in channels}
-        pelvis_location = rig_io.location_path(job.content_map.bones["pelvis"])
+        locations = {rig_io.location_path(c.bone) for c in channels if c.location is not None}
         for fcurve in animdata.fcurves(content_action):
             path = fcurve.data_path
             rotation = path.rsplit(".", 1)[0] in written and ".rotation_" in path
-            if rotation or path == pelvis_location or path in (f'["{p}"]' for p in CONTACT_PROPERTIES):
+            if rotation or path in locations or path in (f'["{p}"]' for p in CONTACT_PROPERTIES):
                 continue
             animdata.copy_fcurve(fcurve, action)
         _write_contacts(action, job.content.frames, contacts_at_frames(job, result))
         action[RESULT_PROPERTY] = f"{content_action.name} in the style of {style_label(job.request)}"
+        if controls.summary():
+            action[CONTROLS_PROPERTY] = controls.summary()
         if content_action.use_frame_range:  # the content's manual range (copied channels may key beyond it)
             action.use_frame_range = True
             action.frame_start, action.frame_end = content_action.frame_start, content_action.frame_end
@@ -304,7 +330,7 @@ def write_result(job: Job, result: TransferResult) -> bpy.types.Action:
 
 def update_result(job: Job, result: TransferResult, action: bpy.types.Action) -> None:
     """Replace the keys of a result action in place (live guidance): same channels, new values."""
-    rig_io.replace_channel_keys(action, job.content.frames.astype(np.float64), _channels(job, result))
+    rig_io.replace_channel_keys(action, job.content.frames.astype(np.float64), _channels(job, result)[0])
     for marker in list(action.pose_markers):
         action.pose_markers.remove(marker)
     _write_contacts(action, job.content.frames, contacts_at_frames(job, result))

@@ -1,6 +1,6 @@
-"""Live guidance: after a transfer, a new guidance re-runs only the denoising from the cached conditions and
-replaces the keys of the result action in place. Slider moves are debounced with a timer (UI); `apply` does it
-at once (headless and tests, where timers never fire).
+"""Live sliders: after a transfer, a new guidance or edit strength re-runs only the denoising from the cached
+conditions and replaces the keys of the result action in place. Slider moves are debounced with a timer (UI);
+`apply` does it at once (headless and tests, where timers never fire).
 
 Live updates sample at most `LIVE_STEPS` DDIM steps, the fast preview setting: the evaluation report finds its
 quality within noise of 50 steps (docs/evaluation.md), and it keeps an update of a 10 s clip under a second on two
@@ -43,16 +43,20 @@ def has_result(scene_name: str) -> bool:
     return entry is not None and entry[1] in bpy.data.actions
 
 
-def apply(scene_name: str, guidance: float) -> float:
-    """Re-run the scene's last transfer with ``guidance`` and rewrite its result action; returns the seconds taken.
+def apply(scene_name: str, guidance: float, strength: float) -> float:
+    """Re-run the scene's last transfer with ``guidance`` and ``strength`` and rewrite its result action; returns the
+    seconds taken.
 
-    Raises `TransferError` when there is nothing to update (no transfer yet, or its action was deleted).
+    Raises `TransferError` when there is nothing to update (no transfer yet, or its action was deleted) or for
+    values the model refuses.
     """
     begin = time.perf_counter()
     if not has_result(scene_name):
         raise transfer_job.TransferError("no transfer to update yet: run Transfer Style first")
     job, action_name = _last[scene_name]
-    result = transfer_job.rerun(job, guidance, steps=min(job.request.steps, LIVE_STEPS))
+    options = job.request.options
+    options = options.replace(guidance=guidance, strength=strength, steps=min(options.steps, LIVE_STEPS))
+    result = transfer_job.rerun(job, options)
     transfer_job.update_result(job, result, bpy.data.actions[action_name])
     return time.perf_counter() - begin
 
@@ -64,8 +68,8 @@ def _fire(scene_name: str) -> None:
         return
     settings = scene.mcm_ldm
     try:
-        seconds = apply(scene_name, settings.guidance)
-        settings.status = f"guidance {settings.guidance:.2f}: updated in {seconds:.2f} s"
+        seconds = apply(scene_name, settings.guidance, settings.strength)
+        settings.status = live_status(settings.guidance, settings.strength, seconds)
     except transfer_job.TransferError as error:
         settings.status = str(error)
     for window in bpy.context.window_manager.windows:
@@ -73,8 +77,13 @@ def _fire(scene_name: str) -> None:
             area.tag_redraw()
 
 
+def live_status(guidance: float, strength: float, seconds: float) -> str:
+    """The panel's status line after a live update."""
+    return f"guidance {guidance:.2f}, strength {strength:.2f}: updated in {seconds:.2f} s"
+
+
 def schedule(scene_name: str) -> None:
-    """Update the scene's last transfer once the guidance has not changed for `DEBOUNCE_S` (UI only)."""
+    """Update the scene's last transfer once the sliders have not moved for `DEBOUNCE_S` (UI only)."""
     if not has_result(scene_name):
         return
     previous = _timers.pop(scene_name, None)

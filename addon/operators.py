@@ -11,8 +11,10 @@ from bpy.props import BoolProperty, EnumProperty, FloatProperty, IntProperty, St
 
 from retarget.mapping import MappingError
 
+from mcm_ldm_core.options import GUIDANCE_LIMITS, STEPS_LIMITS, STRENGTH_LIMITS, SamplingOptions
+
+from . import engine, live, mapping_store, properties, rig_io
 from . import job as transfer_job
-from . import live, mapping_store, properties, rig_io
 
 
 def content_object(context: bpy.types.Context, settings) -> bpy.types.Object | None:
@@ -32,6 +34,10 @@ def settings_request(context: bpy.types.Context) -> transfer_job.Request:
     settings = context.scene.mcm_ldm
     model_dir, threads = properties.preferences(context)
     content = content_object(context, settings)
+    backend, precision = engine.BACKEND_CHOICES[settings.backend]
+    options = SamplingOptions(guidance=settings.guidance, steps=settings.steps, strength=settings.strength,
+                              seed=settings.seed, trajectory=settings.trajectory, foot_lock=settings.foot_lock,
+                              backend=backend, precision=precision, threads=threads)  # fmt: skip
     return transfer_job.Request(
         content_object=_name(content),
         content_action=_name(settings.content_action),
@@ -40,20 +46,14 @@ def settings_request(context: bpy.types.Context) -> transfer_job.Request:
         style_action=_name(settings.style_action),
         style_preset=settings.style_preset,
         mix_weight=settings.mix_weight,
-        guidance=settings.guidance,
-        steps=settings.steps,
-        seed=settings.seed,
-        trajectory=settings.trajectory,
-        foot_lock=settings.foot_lock,
+        options=options,
         output_name=settings.output_name,
-        backend=settings.backend,
-        threads=threads,
         model_dir=model_dir,
     )
 
 
-ARGUMENTS = ("content_object", "content_action", "style_object", "style_action", "style_preset", "guidance",
-             "steps", "seed", "output_name", "backend", "trajectory", "foot_lock")  # fmt: skip
+ARGUMENTS = ("content_object", "content_action", "style_object", "style_action", "style_preset", "output_name")
+SAMPLING_ARGUMENTS = ("guidance", "steps", "strength", "seed", "trajectory", "foot_lock")  # SamplingOptions fields
 
 
 class MCM_LDM_OT_transfer_style(bpy.types.Operator):
@@ -69,13 +69,19 @@ class MCM_LDM_OT_transfer_style(bpy.types.Operator):
     style_object: StringProperty(name="Style Armature", options={"SKIP_SAVE"})
     style_action: StringProperty(name="Style Action", options={"SKIP_SAVE"})
     style_preset: StringProperty(name="Style Preset", options={"SKIP_SAVE"})
-    guidance: FloatProperty(name="Guidance", min=0.0, max=20.0, default=2.5, options={"SKIP_SAVE"})
-    steps: IntProperty(name="Steps", min=1, max=1000, default=50, options={"SKIP_SAVE"})
-    seed: IntProperty(name="Seed", min=0, default=0, options={"SKIP_SAVE"})
+    guidance: FloatProperty(name="Guidance", min=GUIDANCE_LIMITS[0], max=GUIDANCE_LIMITS[1],
+                            default=properties.DEFAULTS.guidance, options={"SKIP_SAVE"})  # fmt: skip
+    steps: IntProperty(name="Steps", min=STEPS_LIMITS[0], max=STEPS_LIMITS[1], default=properties.DEFAULTS.steps,
+                       options={"SKIP_SAVE"})  # fmt: skip
+    strength: FloatProperty(name="Strength", min=STRENGTH_LIMITS[0], max=STRENGTH_LIMITS[1],
+                            default=properties.DEFAULTS.strength, options={"SKIP_SAVE"})  # fmt: skip
+    seed: IntProperty(name="Seed", min=0, default=properties.DEFAULTS.seed, options={"SKIP_SAVE"})
     output_name: StringProperty(name="Output Action", options={"SKIP_SAVE"})
-    backend: EnumProperty(name="Backend", items=properties.BACKEND_ITEMS, options={"SKIP_SAVE"})
-    trajectory: EnumProperty(name="Trajectory", items=properties.TRAJECTORY_ITEMS, options={"SKIP_SAVE"})
-    foot_lock: BoolProperty(name="Foot Lock", default=True, options={"SKIP_SAVE"})
+    backend: EnumProperty(name="Backend", items=properties.BACKEND_ITEMS, options={"SKIP_SAVE"},
+                          default=engine.backend_choice(properties.DEFAULTS))  # fmt: skip
+    trajectory: EnumProperty(name="Trajectory", items=properties.TRAJECTORY_ITEMS, options={"SKIP_SAVE"},
+                             default=properties.DEFAULTS.trajectory)  # fmt: skip
+    foot_lock: BoolProperty(name="Foot Lock", default=properties.DEFAULTS.foot_lock, options={"SKIP_SAVE"})
 
     _thread: threading.Thread | None = None
 
@@ -84,6 +90,10 @@ class MCM_LDM_OT_transfer_style(bpy.types.Operator):
         for name in ARGUMENTS:
             if self.properties.is_property_set(name):
                 setattr(request, name, getattr(self, name))
+        changes = {name: getattr(self, name) for name in SAMPLING_ARGUMENTS if self.properties.is_property_set(name)}
+        if self.properties.is_property_set("backend"):
+            changes["backend"], changes["precision"] = engine.BACKEND_CHOICES[self.backend]
+        request.options = request.options.replace(**changes)
         if self.properties.is_property_set("style_action") and not self.properties.is_property_set("style_preset"):
             request.style_kind = "ACTION"
         elif self.properties.is_property_set("style_preset") and not self.properties.is_property_set("style_action"):
@@ -192,23 +202,27 @@ class MCM_LDM_OT_transfer_style(bpy.types.Operator):
 
 
 class MCM_LDM_OT_update_guidance(bpy.types.Operator):
-    """Re-run the last transfer with the panel's guidance, replacing the result's keys in place"""
+    """Re-run the last transfer with the panel's guidance and strength, replacing the result's keys in place"""
 
     bl_idname = "mcm_ldm.update_guidance"
     bl_label = "Update Guidance"
     bl_options = {"REGISTER", "UNDO"}
 
-    guidance: FloatProperty(name="Guidance", min=0.0, max=20.0, default=2.5, options={"SKIP_SAVE"})
+    guidance: FloatProperty(name="Guidance", min=GUIDANCE_LIMITS[0], max=GUIDANCE_LIMITS[1],
+                            default=properties.DEFAULTS.guidance, options={"SKIP_SAVE"})  # fmt: skip
+    strength: FloatProperty(name="Strength", min=STRENGTH_LIMITS[0], max=STRENGTH_LIMITS[1],
+                            default=properties.DEFAULTS.strength, options={"SKIP_SAVE"})  # fmt: skip
 
     def execute(self, context: bpy.types.Context) -> set[str]:
         settings = context.scene.mcm_ldm
         guidance = self.guidance if self.properties.is_property_set("guidance") else settings.guidance
+        strength = self.strength if self.properties.is_property_set("strength") else settings.strength
         try:
-            seconds = live.apply(context.scene.name, guidance)
+            seconds = live.apply(context.scene.name, guidance, strength)
         except transfer_job.TransferError as error:
             self.report({"ERROR"}, str(error))
             return {"CANCELLED"}
-        settings.status = f"guidance {guidance:.2f}: updated in {seconds:.2f} s"
+        settings.status = live.live_status(guidance, strength, seconds)
         self.report({"INFO"}, settings.status)
         return {"FINISHED"}
 

@@ -5,8 +5,8 @@ from __future__ import annotations
 import bpy
 from retarget.mapping import MappingError
 
-from . import live, mapping_store, rig_io
-from .operators import MCM_LDM_OT_transfer_style, content_object
+from . import engine, live, mapping_store, rig_io
+from .operators import MCM_LDM_OT_transfer_style, content_object, settings_request
 
 
 class MCM_LDM_UL_mapping(bpy.types.UIList):
@@ -43,6 +43,10 @@ def _draw_mapping(context: bpy.types.Context, box, obj: bpy.types.Object) -> Non
     box.label(text=preset_line, icon="ARMATURE_DATA")
     box.label(text=f"Unmapped: {unmapped_line}")
     row = box.row(align=True)
+    row.prop(obj.data, "mcm_ldm_rest_source", expand=True)
+    if obj.data.mcm_ldm_rest_source == "FRAME":
+        row.prop(obj.data, "mcm_ldm_rest_frame", text="")
+    row = box.row(align=True)
     row.operator("mcm_ldm.detect_mapping", text="Edit" if not obj.data.mcm_ldm_bones else "Re-Detect")
     row.operator("mcm_ldm.clear_mapping")
     if obj.data.mcm_ldm_bones:
@@ -51,6 +55,13 @@ def _draw_mapping(context: bpy.types.Context, box, obj: bpy.types.Object) -> Non
     row = box.row(align=True)
     row.prop(context.scene.mcm_ldm, "mapping_preset_name", text="")
     row.operator("mcm_ldm.save_mapping", text="Save Preset", icon="FILE_TICK")
+
+
+def warm_up(context: bpy.types.Context) -> None:
+    """Start loading the model the panel's settings name, off the main thread (once per model and backend; see
+    `engine.warm_up_in_background`)."""
+    request = settings_request(context)
+    engine.warm_up_in_background(request.model_dir, request.options)
 
 
 class MCM_LDM_PT_style_transfer(bpy.types.Panel):
@@ -64,6 +75,7 @@ class MCM_LDM_PT_style_transfer(bpy.types.Panel):
         layout = self.layout
         settings = context.scene.mcm_ldm
         content = content_object(context, settings)
+        warm_up(context)
 
         box = layout.box()
         box.prop(settings, "content_object")
@@ -85,6 +97,7 @@ class MCM_LDM_PT_style_transfer(bpy.types.Panel):
         row = layout.row(align=True)
         row.prop(settings, "guidance", slider=True)
         row.prop(settings, "live", toggle=True, icon="REC")
+        layout.prop(settings, "strength", slider=True)
         col = layout.column(align=True)
         col.prop(settings, "steps")
         col.prop(settings, "seed")

@@ -13,6 +13,8 @@ from bpy.props import (
     StringProperty,
 )
 
+from mcm_ldm_core.options import GUIDANCE_LIMITS, STEPS_LIMITS, STRENGTH_LIMITS, sampling_ranges
+
 from . import engine, live
 
 BACKEND_ITEMS = [
@@ -26,6 +28,11 @@ TRAJECTORY_ITEMS = [
     ("keep", "Keep", "the content's exact root path and heading"),
     ("model", "Model", "the root path the model generates"),
 ]
+REST_ITEMS = [
+    ("REST", "Rest Pose", "the armature's rest pose is its T-pose (A-poses and bent limbs are detected and corrected)"),
+    ("FRAME", "Frame", "a frame of the action in which the character stands in a T-pose (models of the canonical "
+     "skeleton)"),
+]
 STYLE_ITEMS = [
     ("ACTION", "Action", "the style of another action (any armature)"),
     ("PRESET", "Preset", "one of the model's style presets"),
@@ -33,6 +40,12 @@ STYLE_ITEMS = [
 ]
 
 _preset_items_cache: list[tuple[str, str, str]] = []
+
+# Defaults of the sampling settings: the shipped model's. Blender fixes property ranges at registration, so the hard
+# ranges are the widest any model allows; the slider's soft range is the shipped model's, and a transfer refuses
+# what the loaded model does not accept (SamplingOptions.validate).
+DEFAULTS = engine.bundled_defaults()
+_BUNDLED_GUIDANCE_MAX = sampling_ranges(engine.bundled_config()).guidance[1]
 
 
 def _is_armature(_self, obj: bpy.types.Object) -> bool:
@@ -48,7 +61,7 @@ def _preset_items(_self, context) -> list[tuple[str, str, str]]:
     return _preset_items_cache
 
 
-def _guidance_changed(self, context) -> None:
+def _live_setting_changed(self, context) -> None:
     if self.live:
         live.schedule(context.scene.name)
 
@@ -70,15 +83,21 @@ class TransferSettings(bpy.types.PropertyGroup):
     style_preset: EnumProperty(name="Preset", items=_preset_items)
     mix_weight: FloatProperty(name="Preset Share", min=0.0, max=1.0, default=0.5, subtype="FACTOR",
                               description="Mix: the preset's share of the style")  # fmt: skip
-    guidance: FloatProperty(name="Guidance", min=0.0, max=6.0, default=2.5, update=_guidance_changed,
+    guidance: FloatProperty(name="Guidance", min=GUIDANCE_LIMITS[0], max=GUIDANCE_LIMITS[1],
+                            soft_max=_BUNDLED_GUIDANCE_MAX, default=DEFAULTS.guidance, update=_live_setting_changed,
                             description="style strength (classifier-free guidance scale)")  # fmt: skip
+    strength: FloatProperty(name="Strength", min=STRENGTH_LIMITS[0], max=STRENGTH_LIMITS[1], default=DEFAULTS.strength,
+                            subtype="FACTOR", update=_live_setting_changed,
+                            description="edit strength: 1 regenerates the motion from noise, lower keeps more of "
+                                        "the content's timing and poses")  # fmt: skip
     live: BoolProperty(name="Live", default=False,
-                       description="re-run the last transfer when the guidance changes")  # fmt: skip
-    steps: IntProperty(name="Steps", min=1, max=1000, default=50, description="denoising (DDIM) steps")
-    seed: IntProperty(name="Seed", min=0, default=0)
-    backend: EnumProperty(name="Backend", items=BACKEND_ITEMS, default="auto")
-    trajectory: EnumProperty(name="Trajectory", items=TRAJECTORY_ITEMS, default="keep")
-    foot_lock: BoolProperty(name="Foot Lock", default=True, description="pin the feet while in contact")
+                       description="re-run the last transfer when the guidance or the strength changes")  # fmt: skip
+    steps: IntProperty(name="Steps", min=STEPS_LIMITS[0], max=STEPS_LIMITS[1], default=DEFAULTS.steps,
+                       description="denoising (DDIM) steps")  # fmt: skip
+    seed: IntProperty(name="Seed", min=0, default=DEFAULTS.seed)
+    backend: EnumProperty(name="Backend", items=BACKEND_ITEMS, default=engine.backend_choice(DEFAULTS))
+    trajectory: EnumProperty(name="Trajectory", items=TRAJECTORY_ITEMS, default=DEFAULTS.trajectory)
+    foot_lock: BoolProperty(name="Foot Lock", default=DEFAULTS.foot_lock, description="pin the feet while in contact")
     output_name: StringProperty(name="Output", description="name of the new action (default: content__style)")
     mapping_preset_name: StringProperty(name="Preset Name", description="name of the mapping preset to save")
     progress: FloatProperty(name="Progress", min=0.0, max=1.0, subtype="FACTOR", options={"SKIP_SAVE"})
@@ -117,9 +136,15 @@ def register() -> None:
     bpy.types.Armature.mcm_ldm_bones = CollectionProperty(type=MappingRow)
     bpy.types.Armature.mcm_ldm_bones_index = IntProperty(name="Joint", default=0)
     bpy.types.Armature.mcm_ldm_preset = StringProperty(name="Mapping Preset")
+    bpy.types.Armature.mcm_ldm_rest_source = EnumProperty(name="Rest Pose", items=REST_ITEMS, default="REST")
+    bpy.types.Armature.mcm_ldm_rest_frame = IntProperty(
+        name="Rest Frame", default=1, description="the scene frame at which this armature's action stands in a T-pose"
+    )
 
 
 def unregister() -> None:
+    del bpy.types.Armature.mcm_ldm_rest_frame
+    del bpy.types.Armature.mcm_ldm_rest_source
     del bpy.types.Armature.mcm_ldm_preset
     del bpy.types.Armature.mcm_ldm_bones_index
     del bpy.types.Armature.mcm_ldm_bones

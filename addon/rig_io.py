@@ -10,13 +10,13 @@ parent's rest (``rest_rotations`` / ``rest_offsets``).
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import bpy
 import numpy as np
 from mathutils import Euler, Quaternion
 
-from retarget import quaternion
+from retarget import quaternion, smpl22
 from retarget.retarget import Z_UP_TO_Y_UP, Rig
 
 from . import animdata
@@ -24,11 +24,19 @@ from . import animdata
 
 @dataclass
 class ArmatureRig:
-    """An armature object's bones in parents-first order, as a retargeting `Rig`."""
+    """An armature object's bones in parents-first order, as a retargeting `Rig`.
+
+    ``attached``: bones the retargeting rig chains under another bone than their armature parent (bone -> that
+    bone; see `retarget_rig`); then ``armature_parents`` (J,) and ``armature_rest`` (rest rotations (J, 4), offsets
+    (J, 3)) are the armature's own hierarchy, in the same joint order, which pose keys are relative to.
+    """
 
     object_name: str
     bone_names: list[str]
     rig: Rig
+    attached: dict[str, str] = field(default_factory=dict)
+    armature_parents: np.ndarray | None = None
+    armature_rest: tuple[np.ndarray, np.ndarray] | None = None
 
 
 @dataclass
@@ -38,7 +46,7 @@ class SampledMotion:
     frames: ``(T,)`` scene frame numbers; fps: the scene's frame rate.
     positions: ``(T, J, 3)`` bone heads in armature space (Blender units), joints in `ArmatureRig` order.
     local_rotations: ``(T, J, 4)`` (w, x, y, z) and local_translations ``(T, J, 3)``: each joint's pose relative to
-    its parent's pose (armature space for the root), constraints and drivers included.
+    its parent's pose in the retargeting rig (armature space for the root), constraints and drivers included.
     """
 
     frames: np.ndarray
@@ -53,17 +61,21 @@ def scene_fps(scene: bpy.types.Scene) -> float:
     return scene.render.fps / scene.render.fps_base
 
 
-def _parents_first(bones: bpy.types.ArmatureBones) -> list[bpy.types.Bone]:
+def _parents_first(bones: bpy.types.ArmatureBones, attach: dict[str, str]) -> list[bpy.types.Bone]:
+    """The bones, each after its parent (its ``attach`` parent where it has one), children in the armature's order."""
+    children: dict[str | None, list[bpy.types.Bone]] = {}
+    for bone in bones:
+        parent = attach.get(bone.name, bone.parent.name if bone.parent else None)
+        children.setdefault(parent, []).append(bone)
     ordered: list[bpy.types.Bone] = []
 
     def visit(bone: bpy.types.Bone) -> None:
         ordered.append(bone)
-        for child in bone.children:
+        for child in children.get(bone.name, []):
             visit(child)
 
-    for bone in bones:
-        if bone.parent is None:
-            visit(bone)
+    for bone in children.get(None, []):
+        visit(bone)
     return ordered
 
 
@@ -91,12 +103,16 @@ def _object_frame(obj: bpy.types.Object, scene: bpy.types.Scene) -> tuple[np.nda
     return np.array(rotation, dtype=np.float64), units_to_m
 
 
-def armature_rig(obj: bpy.types.Object, scene: bpy.types.Scene) -> ArmatureRig:
-    """The retargeting rig of an armature object (rest pose from the armature's bones)."""
-    bones = _parents_first(obj.data.bones)
+def armature_rig(obj: bpy.types.Object, scene: bpy.types.Scene, attach: dict[str, str] | None = None) -> ArmatureRig:
+    """The retargeting rig of an armature object (rest pose from the armature's bones); ``attach`` (bone -> bone)
+    chains bones under another parent than their armature's (see `retarget_rig`)."""
+    attach = dict(attach or {})
+    bones = _parents_first(obj.data.bones, attach)
     names = [bone.name for bone in bones]
     index = {name: i for i, name in enumerate(names)}
-    parents = np.array([index[bone.parent.name] if bone.parent else -1 for bone in bones])
+    armature_parents = np.array([index[bone.parent.name] if bone.parent else -1 for bone in bones])
+    parents = np.array([index[attach[bone.name]] if bone.name in attach else p
+                        for bone, p in zip(bones, armature_parents)])  # fmt: skip
     rest = np.array([np.array(bone.matrix_local) for bone in bones], dtype=np.float64)  # (J, 4, 4)
     rest_rotations, rest_offsets = _relative_to_parent(rest, parents)
     rotation, units_to_m = _object_frame(obj, scene)
@@ -108,7 +124,44 @@ def armature_rig(obj: bpy.types.Object, scene: bpy.types.Scene) -> ArmatureRig:
         units_to_m=units_to_m,
         rig_to_yup=quaternion.qmul(Z_UP_TO_Y_UP, rotation),
     )
-    return ArmatureRig(obj.name, names, rig)
+    if not attach:
+        return ArmatureRig(obj.name, names, rig)
+    return ArmatureRig(obj.name, names, rig, attach, armature_parents, _relative_to_parent(rest, armature_parents))
+
+
+def detached_bones(rig: ArmatureRig, bones: dict[str, str]) -> dict[str, str]:
+    """Mapped bones that are not below the bone of their SMPL parent joint, each with that bone (its anchor): a
+    game rig's foot parented to the root (its IK target) instead of the shin. ``bones``: SMPL joint -> bone."""
+    index = {name: j for j, name in enumerate(rig.bone_names)}
+    parents = rig.rig.parents
+
+    def below(j: int, ancestor: int) -> bool:
+        while j >= 0:
+            j = int(parents[j])
+            if j == ancestor:
+                return True
+        return False
+
+    out = {}
+    for s, joint in enumerate(smpl22.JOINT_NAMES):
+        if s == 0 or joint not in bones:
+            continue
+        a = smpl22.PARENTS[s]
+        while a > 0 and smpl22.JOINT_NAMES[a] not in bones:
+            a = smpl22.PARENTS[a]
+        bone, anchor = index[bones[joint]], index[bones[smpl22.JOINT_NAMES[a]]]
+        if not below(bone, anchor) and not below(anchor, bone):
+            out[bones[joint]] = bones[smpl22.JOINT_NAMES[a]]
+    return out
+
+
+def retarget_rig(obj: bpy.types.Object, scene: bpy.types.Scene, rig: ArmatureRig, bones: dict[str, str]) -> ArmatureRig:
+    """The rig to retarget with, for the mapping ``bones`` (SMPL joint -> bone): ``rig`` itself, or, where a mapped
+    bone is not below the bone of its SMPL parent joint (`detached_bones`), a rig that chains it (and its children)
+    under that bone, so the retargeter aims the shin at the foot and carries the foot with the shin. Its motions
+    (`sample_action`) are relative to those parents; `pose_basis` turns them back into the armature's pose keys."""
+    attach = detached_bones(rig, bones)
+    return armature_rig(obj, scene, attach) if attach else rig
 
 
 def sample_action(
@@ -169,10 +222,24 @@ def pose_basis(
     rig: ArmatureRig, local_rotations: np.ndarray, local_translations: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray]:
     """Pose-bone ``matrix_basis`` rotations (T, J, 4) and locations (T, J, 3) of rig-local transforms."""
-    rest_inverse = quaternion.qinv(rig.rig.rest_rotations)
+    rest_rotations, rest_offsets = rig.rig.rest_rotations, rig.rig.rest_offsets
+    if rig.armature_parents is not None:  # re-chained bones: the same pose, relative to the armature's parents
+        positions, world = rig.rig.forward_kinematics(local_rotations, local_translations)
+        local_rotations, local_translations = _local_from_world(positions, world, rig.armature_parents)
+        rest_rotations, rest_offsets = rig.armature_rest
+    rest_inverse = quaternion.qinv(rest_rotations)
     basis_rotation = quaternion.make_continuous(quaternion.qmul(rest_inverse[None], local_rotations))
-    basis_location = quaternion.qrot(rest_inverse[None], local_translations - rig.rig.rest_offsets[None])
+    basis_location = quaternion.qrot(rest_inverse[None], local_translations - rest_offsets[None])
     return basis_rotation, basis_location
+
+
+def _local_from_world(positions: np.ndarray, world: np.ndarray, parents: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Local rotations (T, J, 4) and translations (T, J, 3) relative to ``parents`` of world poses."""
+    roots = (parents < 0)[:, None]
+    parent_world = np.where(roots, quaternion.identity(), world[:, np.maximum(parents, 0)])
+    parent_positions = np.where(roots, 0.0, positions[:, np.maximum(parents, 0)])
+    inverse = quaternion.qinv(parent_world)
+    return quaternion.qmul(inverse, world), quaternion.qrot(inverse, positions - parent_positions)
 
 
 def _rotation_values(pose_bone: bpy.types.PoseBone, rotations: np.ndarray) -> tuple[str, np.ndarray]:
@@ -239,3 +306,207 @@ def replace_channel_keys(action: bpy.types.Action, frames: np.ndarray, channels:
         if channel.location is not None:
             for index in range(3):
                 animdata.set_keys(curves[(location_path(channel.bone), index)], frames, channel.location[:, index])
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# Fitting the result to the rig: loops and IK controls
+#
+# The retargeter poses a rig by rotations and moves only the pelvis: every other bone keeps the content's local
+# translation. An IK constraint solved after the keys (a leg's IK on the shin, aiming at a foot control, its knee
+# turned by a pole target) would then pull the written FK legs back to the content's feet: `fit_result` keys the
+# armature's own IK targets at the end of their chains as the result poses them, and their pole targets around the
+# chains as they were in the content, so the solved constraints land on the written pose. It also keeps a looping
+# content a loop: game cycles (walk, run, idle) end on their first pose, the model's output does not.
+
+LOOP_ANGLE_RAD = np.radians(0.5)  # the content loops when every joint's first and last local rotations agree so
+LOOP_OFFSET = 0.002  # ... and its local translations (but the pelvis's) within this share of the rig's height
+LOOP_BLEND = 0.25  # the share of the clip at each end over which a result is bent to end on its first pose
+
+
+def content_loops(rig: ArmatureRig, content: SampledMotion, pelvis: int) -> bool:
+    """True when the content ends on its first pose (local rotations and translations; the pelvis may travel)."""
+    if len(content.frames) < 3:
+        return False
+    first, last = content.local_rotations[0], content.local_rotations[-1]
+    angles = 2.0 * np.arccos(np.clip(np.abs(np.sum(first * last, axis=-1)), 0.0, 1.0))
+    height = float(np.ptp(content.positions[0], axis=0).max()) or 1.0
+    offsets = np.linalg.norm(content.local_translations[-1] - content.local_translations[0], axis=-1)
+    offsets[pelvis] = 0.0
+    offsets[rig.rig.parents < 0] = 0.0
+    return bool(angles.max() <= LOOP_ANGLE_RAD and offsets.max() <= LOOP_OFFSET * height)
+
+
+def _power(q: np.ndarray, exponent: np.ndarray) -> np.ndarray:
+    """``q`` (..., 4) to the real powers ``exponent`` (T,) -> (T, ..., 4): the same axis, the angle scaled."""
+    q = quaternion.normalize(np.where(q[..., :1] < 0, -q, q))
+    half = np.arccos(np.clip(q[..., 0], -1.0, 1.0))  # (...)
+    axis = q[..., 1:] / np.maximum(np.sin(half)[..., None], 1e-12)
+    angle = 2.0 * half[None] * np.asarray(exponent, dtype=np.float64).reshape((-1,) + (1,) * half.ndim)
+    return quaternion.from_axis_angle(np.broadcast_to(axis, angle.shape + (3,)), angle)
+
+
+def loop_ramp(count: int) -> np.ndarray:
+    """(count,) shares of the first-to-last change taken off each frame by `close_loop`: -1/2 at the first frame,
+    +1/2 at the last, easing (smoothstep) to 0 over `LOOP_BLEND` of the clip at each end, 0 in between."""
+    width = max(1.0, LOOP_BLEND * (count - 1))
+    frames = np.arange(count, dtype=np.float64)
+
+    def ease(x: np.ndarray) -> np.ndarray:
+        x = np.clip(x, 0.0, 1.0)
+        return x * x * (3.0 - 2.0 * x)
+
+    return 0.5 * ease((frames - (count - 1 - width)) / width) - 0.5 * (1.0 - ease(frames / width))
+
+
+def close_loop(
+    content: SampledMotion, rotations: np.ndarray, translations: np.ndarray, pelvis: int
+) -> tuple[np.ndarray, np.ndarray, float]:
+    """Local rotations and translations (T, J, ...) that end on their first pose, as the content does: the
+    first-to-last change of each joint (the pelvis's beyond the content's own travel) is taken off near the ends,
+    half from the first frame and half from the last (`loop_ramp`; the middle of the clip is left as it is); also
+    the largest rotation taken off (radians)."""
+    ramp = loop_ramp(len(rotations))  # last - first = 1
+    excess = quaternion.qmul(rotations[-1], quaternion.qinv(rotations[0]))  # (J, 4), left-multiplied change
+    correction = _power(quaternion.qinv(excess), ramp)  # (T, J, 4)
+    rotations = quaternion.make_continuous(quaternion.normalize(quaternion.qmul(correction, rotations)))
+    drift = translations[-1] - translations[0]
+    drift[pelvis] -= content.local_translations[-1, pelvis] - content.local_translations[0, pelvis]
+    translations = translations - ramp[:, None, None] * drift[None]
+    largest = 2.0 * np.arccos(np.clip(np.abs(excess[..., 0]), 0.0, 1.0)).max()
+    return rotations, translations, float(largest)
+
+
+@dataclass
+class IKControl:
+    """An enabled IK constraint of an armature whose target (and pole) are bones of the same armature.
+
+    chain: the bones it solves, its owner first (``chain_count`` of them; 0: up to the root).
+    tip_on_tail: the chain ends at the owner's tail (``use_tail``), else at its head.
+    """
+
+    owner: str
+    constraint: str
+    chain: list[str]
+    target: str
+    pole: str | None
+    tip_on_tail: bool
+
+
+@dataclass
+class ControlKeys:
+    """The bones keyed by location besides the pelvis, and why (for the user)."""
+
+    attached: list[str]  # mapped bones carried by another chain than their parent's (`retarget_rig`)
+    ik_targets: list[str]  # IK target bones keyed at the end of their chain
+    ik_poles: list[str]  # IK pole bones keyed around their chain as in the content
+    skipped: list[str]  # IK constraints left as they are, in words
+    loop_closed_rad: float | None = None  # the content loops: the largest first-to-last rotation taken out
+
+    @property
+    def bones(self) -> list[str]:
+        return list(dict.fromkeys(self.attached + self.ik_targets + self.ik_poles))
+
+    def summary(self) -> str:
+        """One line for the user ("" when nothing but the usual keys was written)."""
+        parts = []
+        if self.attached:
+            parts.append(f"{', '.join(self.attached)} keyed where the result's chains carry them")
+        if self.ik_targets or self.ik_poles:
+            parts.append(f"IK controls {', '.join(self.ik_targets + self.ik_poles)} keyed to match")
+        if self.skipped:
+            parts.append(f"{', '.join(self.skipped)} not keyed: the result may differ there")
+        if self.loop_closed_rad is not None:
+            parts.append(f"loop closed (up to {np.degrees(self.loop_closed_rad):.1f} deg eased out near the ends)")
+        return "; ".join(parts)
+
+
+def ik_controls(obj: bpy.types.Object) -> tuple[list[IKControl], list[str]]:
+    """The armature's enabled IK constraints aiming at its own bones, and the other enabled ones (in words)."""
+    controls: list[IKControl] = []
+    skipped: list[str] = []
+    for pose_bone in obj.pose.bones:
+        for constraint in pose_bone.constraints:
+            if constraint.type != "IK" or constraint.mute or constraint.influence <= 0.0:
+                continue
+            if constraint.target != obj or constraint.subtarget not in obj.pose.bones:
+                skipped.append(f"IK {constraint.name!r} of {pose_bone.name} (its target is not a bone of this rig)")
+                continue
+            chain = [pose_bone.name]
+            bone = pose_bone.bone
+            while bone.parent is not None and (constraint.chain_count == 0 or len(chain) < constraint.chain_count):
+                bone = bone.parent
+                chain.append(bone.name)
+            pole = None
+            if constraint.pole_target == obj and constraint.pole_subtarget in obj.pose.bones:
+                pole = constraint.pole_subtarget
+            controls.append(IKControl(pose_bone.name, constraint.name, chain, constraint.subtarget, pole,
+                                      bool(constraint.use_tail)))  # fmt: skip
+    return controls, skipped
+
+
+def _set_head(rig: Rig, rotations: np.ndarray, translations: np.ndarray, j: int, target: np.ndarray) -> None:
+    """Set joint ``j``'s local translation (in place) so that its head lies at ``target`` (T, 3), armature space."""
+    parent = int(rig.parents[j])
+    if parent < 0:
+        translations[:, j] = target
+        return
+    positions, world = rig.forward_kinematics(rotations, translations)
+    translations[:, j] = quaternion.qrot(quaternion.qinv(world[:, parent]), target - positions[:, parent])
+
+
+def _chain_frame(root_head: np.ndarray, tip: np.ndarray, root_rotation: np.ndarray) -> np.ndarray:
+    """(T, 3, 3) orthonormal frames (columns): along root -> tip, the root bone's X axis made perpendicular to
+    that, and their cross product. An IK pole keeps its coordinates in this frame."""
+    along = tip - root_head
+    along = along / np.maximum(np.linalg.norm(along, axis=-1, keepdims=True), 1e-12)
+    x_axis = quaternion.qrot(root_rotation, np.array([1.0, 0.0, 0.0]))
+    side = x_axis - np.sum(x_axis * along, axis=-1, keepdims=True) * along
+    side = side / np.maximum(np.linalg.norm(side, axis=-1, keepdims=True), 1e-12)
+    return np.stack([along, side, np.cross(along, side)], axis=-1)
+
+
+def fit_result(
+    obj: bpy.types.Object,
+    rig: ArmatureRig,
+    bones: dict[str, str],
+    rotations: np.ndarray,
+    translations: np.ndarray,
+    content: SampledMotion,
+) -> tuple[np.ndarray, np.ndarray, ControlKeys]:
+    """The retargeted local ``rotations`` / ``translations`` (T, J, ...) of ``obj``'s rig (`ArmatureRig` order),
+    fitted to the rig: a loop when the evaluated ``content`` (same frames) loops (`close_loop`), and the IK
+    controls placed so that the constraints agree with the written FK pose: each IK target bone at the end of its
+    chain as the rotations pose it, each pole bone where it was in the content relative to its chain
+    (`_chain_frame`). Mapped bones (``bones``: SMPL joint -> bone) are not moved, unless re-chained
+    (`retarget_rig`) and an IK target. Also which bones need location keys, and why."""
+    index = {name: j for j, name in enumerate(rig.bone_names)}
+    model = rig.rig
+    mapped = set(bones.values())
+    translations = np.array(translations, dtype=np.float64)
+    loop_closed = None
+    pelvis = index[bones["pelvis"]]
+    if content_loops(rig, content, pelvis):
+        rotations, translations, loop_closed = close_loop(content, rotations, translations, pelvis)
+    content_positions, content_world = model.forward_kinematics(content.local_rotations, content.local_translations)
+    controls, skipped = ik_controls(obj)
+    targets, poles = [], []
+    for control in controls:
+        owner, root = index[control.owner], index[control.chain[-1]]
+        along_bone = np.array([0.0, obj.data.bones[control.owner].length if control.tip_on_tail else 0.0, 0.0])
+        positions, world = model.forward_kinematics(rotations, translations)
+        tip = positions[:, owner] + quaternion.qrot(world[:, owner], along_bone)  # a bone points along its Y axis
+        if control.target not in mapped or control.target in rig.attached:
+            _set_head(model, rotations, translations, index[control.target], tip)
+            targets.append(control.target)
+        if control.pole is not None and control.pole not in mapped:
+            content_tip = content_positions[:, owner] + quaternion.qrot(content_world[:, owner], along_bone)
+            before = _chain_frame(content_positions[:, root], content_tip, content_world[:, root])
+            after = _chain_frame(positions[:, root], tip, world[:, root])
+            pole = index[control.pole]
+            relative = np.einsum("tji,tj->ti", before, content_positions[:, pole] - content_positions[:, root])
+            pole_at = positions[:, root] + np.einsum("tij,tj->ti", after, relative)
+            _set_head(model, rotations, translations, pole, pole_at)
+            poles.append(control.pole)
+    keys = ControlKeys(list(rig.attached), list(dict.fromkeys(targets)), list(dict.fromkeys(poles)), skipped,
+                       loop_closed)  # fmt: skip
+    return rotations, translations, keys

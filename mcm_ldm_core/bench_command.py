@@ -34,6 +34,7 @@ import json
 import os
 import platform
 import statistics
+import subprocess
 import sys
 import tempfile
 import time
@@ -42,31 +43,23 @@ from pathlib import Path
 
 import numpy as np
 
-from retarget.bvh import write_bvh
 
 from .cli import CommandError
 from .demo_clip import demo_walk
-from .diffusion import ddim_sample, scaled_linear_alphas_cumprod
 from .files import write_atomically
 from .model_files import ModelFolder
-from .motion import FPS, features_from_joints, joints_from_features
-from .pipeline import (
-    TRAJECTORY_DIMS,
-    StyleTransferSession,
-    blend_windows,
-    crop_windows,
-    guided_eps_fn,
-    window_starts,
-)
+from .motion import FPS
+from .options import OptionsError, SamplingOptions, check_threads
+from .pipeline import StyleTransferSession, transfer_pairs
+from .transfer_command import TIMING_STAGES, ContentClip, stage_seconds, write_result
 from .runtime.backend import Backend, BackendError, load_backend
 from .runtime.onnx_backend import has_onnx_files
-from .smpl_bvh import smpl22_clip
 
 CONTENT_FRAMES = 196  # HumanML3D's longest clip (9.8 s at 20 fps)
+COLD_START_FRAMES = 273  # the clip of the cold-start target (13.65 s at 20 fps)
 LATENCY_STEPS = (50, 20, 10)
 BATCH_SIZES = (8, 32)
-GUIDANCE = 2.5
-STAGES = ("encoders", "denoise", "decode", "retarget_io")
+STAGES = TIMING_STAGES
 
 
 def add_bench_parser(subparsers: argparse._SubParsersAction) -> None:
@@ -129,17 +122,15 @@ def _interleaved_medians(runs: dict[str, Callable[[], dict[str, float]]], repeat
 
 def _latency_run(session: StyleTransferSession, content: np.ndarray, style: np.ndarray, steps: int, out_dir: Path
                  ) -> Callable[[], dict[str, float]]:  # fmt: skip
+    """One transfer as `mcm-ldm transfer` runs it (joints .npy in, BVH out), its stages as ``--timings`` says them."""
+
     def run() -> dict[str, float]:
-        begin, cpu_begin = time.perf_counter(), time.process_time()
+        cpu_begin = time.process_time()
         session.prepare(content, style)
-        encoders = time.perf_counter() - begin
-        result = session.run(GUIDANCE, seed=0, steps=steps)
+        result = session.run(steps=steps)
         begin = time.perf_counter()
-        write_bvh(out_dir / "bench.bvh", smpl22_clip(result.joints, fps=FPS))
-        retarget_io = time.perf_counter() - begin
-        seconds = {"encoders": encoders, "denoise": result.seconds["denoise"], "decode": result.seconds["decode"],
-                   "retarget_io": retarget_io}  # fmt: skip
-        seconds["e2e"] = sum(seconds.values())
+        write_result(out_dir / "bench.bvh", result, ContentClip(content, skeleton=session.model.config.skeleton))
+        seconds = stage_seconds(result, time.perf_counter() - begin)
         seconds["cpu"] = time.process_time() - cpu_begin
         return seconds
 
@@ -148,31 +139,10 @@ def _latency_run(session: StyleTransferSession, content: np.ndarray, style: np.n
 
 def batched_transfer(backend: Backend, model: ModelFolder, content: np.ndarray, style: np.ndarray, pairs: int,
                      steps: int) -> list[np.ndarray]:  # fmt: skip
-    """``pairs`` copies of one (content joints, style joints) pair through the networks in shared batches: every
-    window of every pair in one call per network and step (guidance halves included). Returns joints per pair."""
-    normalizer, window = model.normalizer, model.config.window
-    content_rows = normalizer.normalize(features_from_joints(content, FPS))
-    style_rows = normalizer.normalize(features_from_joints(style, FPS))
-    starts = window_starts(len(content_rows), window)
-    windows = np.concatenate([crop_windows(content_rows, starts, window)] * pairs)  # (P K, W, 263)
-    content_input = windows.copy()
-    content_input[..., TRAJECTORY_DIMS] = 0.0
-    mu, logvar = backend.encode_motion(content_input)
-    trajectory_emb = backend.encode_trajectory(np.ascontiguousarray(windows[..., TRAJECTORY_DIMS]))
-    style_windows = crop_windows(style_rows, window_starts(len(style_rows), window), window)
-    embedding = backend.embed_style(np.concatenate([style_windows] * pairs)).reshape(pairs, len(style_windows), -1)
-    embedding = embedding.mean(axis=1) / np.linalg.norm(embedding.mean(axis=1), axis=1, keepdims=True)  # (P, E)
-    rng = np.random.default_rng(0)
-    z_content = (mu + np.exp(0.5 * logvar) * rng.standard_normal(mu.shape)).astype(np.float32)
-    style = np.repeat(embedding, len(starts), axis=0).astype(np.float32)  # (P K, E)
-    eps_fn = guided_eps_fn(backend, model.config.denoiser.guidance_input, z_content, style, trajectory_emb, GUIDANCE)
-
-    cfg = model.config.diffusion
-    alphas = scaled_linear_alphas_cumprod(cfg.train_steps, cfg.beta_start, cfg.beta_end)
-    z0 = ddim_sample(eps_fn, rng.standard_normal(mu.shape), alphas, steps)
-    decoded = normalizer.denormalize(backend.decode_latent(z0.astype(np.float32)))
-    decoded = decoded.reshape(pairs, len(starts), window, -1)
-    return [joints_from_features(blend_windows(d, starts, len(content_rows)), with_final_frame=True) for d in decoded]
+    """``pairs`` copies of one (content joints, style joints) pair through the pipeline's batched path
+    (`transfer_pairs`: every window of every pair in one call per network and step). Returns joints per pair."""
+    results = transfer_pairs(model, backend, [(content, style)] * pairs, steps=steps)
+    return [result.joints for result in results]
 
 
 def validation_pairs(dataset_dir: Path | None, count: int) -> list[tuple[str, np.ndarray, str, np.ndarray]]:
@@ -260,8 +230,10 @@ def _parse_args(args: argparse.Namespace, model: ModelFolder) -> tuple[list[str]
         raise CommandError(
             "--repeats and --throughput-steps must be at least 1, --warmup and --parity-pairs at least 0"
         )
-    if args.threads is not None and args.threads < 1:
-        raise CommandError(f"--threads must be at least 1, got {args.threads}")
+    try:
+        check_threads(args.threads)
+    except OptionsError as error:
+        raise CommandError(f"--{error}") from None
     try:
         batches = [int(b) for b in args.batches.split(",") if b.strip()]
     except ValueError:
@@ -278,10 +250,44 @@ def _parse_args(args: argparse.Namespace, model: ModelFolder) -> tuple[list[str]
     return asked, batches
 
 
+def cold_start(model: ModelFolder, threads: int | None, repeats: int) -> dict[str, float]:
+    """The command line's cold start on this machine: ``mcm-ldm transfer`` of a `COLD_START_FRAMES`-frame content
+    (.npy) with a style preset to a BVH, timed from process start to the output written (median of ``repeats``
+    fresh processes, ONNX), beside the warm figure of the same transfer in this process (session and backend
+    loaded; median of ``repeats`` after one untimed run)."""
+    with tempfile.TemporaryDirectory() as tmp:
+        content_path, output = Path(tmp) / "content.npy", Path(tmp) / "out.bvh"
+        joints = demo_walk(duration_s=COLD_START_FRAMES / FPS)
+        np.save(content_path, joints)
+        preset = sorted(model.style_presets)[0]
+        command = [sys.executable, "-m", "mcm_ldm_core", "transfer", "--content", str(content_path), "--style-preset",
+                   preset, "--output", str(output), "--backend", "onnx", "--quiet"]  # fmt: skip
+        if model.path is not None:
+            command += ["--model", str(model.path)]
+        if threads is not None:
+            command += ["--threads", str(threads)]
+        cold = []
+        for _ in range(repeats):
+            begin = time.perf_counter()
+            subprocess.run(command, check=True, capture_output=True, timeout=300)
+            cold.append(time.perf_counter() - begin)
+        session = StyleTransferSession(model, _load(model, "onnx_cpu", threads))
+        warm = []
+        for _ in range(repeats + 1):
+            begin = time.perf_counter()
+            session.prepare(joints, preset)
+            write_result(output, session.run(), ContentClip(joints, skeleton=model.config.skeleton))
+            warm.append(time.perf_counter() - begin)
+    cold_s, warm_s = statistics.median(cold), statistics.median(warm[1:])
+    return {"frames": COLD_START_FRAMES, "cold_cli_s": cold_s, "warm_s": warm_s, "cold_over_warm": cold_s / warm_s}
+
+
 def run_bench(args: argparse.Namespace) -> int:
     model = ModelFolder.load(args.model)
     labels, batches = _parse_args(args, model)
-    settings = {"content_frames": CONTENT_FRAMES, "guidance": GUIDANCE, "repeats": args.repeats,
+    defaults = SamplingOptions.defaults(model.config)
+    settings = {"content_frames": CONTENT_FRAMES, "guidance": defaults.guidance, "strength": defaults.strength,
+                "repeats": args.repeats,
                 "warmup": args.warmup, "threads": args.threads, "throughput_steps": args.throughput_steps}  # fmt: skip
     import onnxruntime
 
@@ -300,6 +306,10 @@ def run_bench(args: argparse.Namespace) -> int:
             report[key] = report["torch_cpu_e2e_s"] / report[f"{onnx_label}_e2e_s"]
     if args.parity_pairs > 0:
         report["parity"] = parity(model, validation_pairs(args.dataset, args.parity_pairs), args.threads)
+    if model.style_presets:
+        print("\rbench: cold start of the command line ...", end="", file=sys.stderr, flush=True)
+        report["cold_start"] = cold_start(model, args.threads, args.repeats)
+        print(file=sys.stderr)
     machine["load_average_after"] = os.getloadavg()[0]
     print(format_report(report))
     if args.json is not None:
@@ -330,6 +340,11 @@ def format_report(report: dict) -> str:
     if "onnx_int8_speedup_vs_torch_cpu" in report:
         lines.append(f"ONNX CPU int8 vs torch CPU, 50 steps end to end: "
                      f"{report['onnx_int8_speedup_vs_torch_cpu']:.2f}x faster")  # fmt: skip
+    if "cold_start" in report:
+        cold = report["cold_start"]
+        lines.append(f"mcm-ldm transfer of a {cold['frames']}-frame clip: cold {cold['cold_cli_s']:.2f} s (process "
+                     f"start to output written), warm {cold['warm_s']:.2f} s in process "
+                     f"({cold['cold_over_warm']:.1f}x)")  # fmt: skip
     if "parity" in report:
         lines.append(f"parity over {len(report['parity']['pairs'])} validation pairs: ONNX and torch joints differ by "
                      f"at most {report['parity']['max_joint_diff_mm']:.4f} mm")  # fmt: skip

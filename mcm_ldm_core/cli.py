@@ -7,8 +7,11 @@ from __future__ import annotations
 
 import argparse
 import sys
+import warnings
 from collections.abc import Sequence
 from pathlib import Path
+
+from retarget.canonical import SKELETONS
 
 EXIT_USER_ERROR = 2
 
@@ -33,6 +36,9 @@ def _add_data(subparsers: argparse._SubParsersAction) -> None:
     build.add_argument("--out", type=Path, default=None, help="output folder (default: the user cache folder)")
     build.add_argument("--workers", type=int, default=None, help="conversion processes (default: CPU count, max 4)")
     build.add_argument("--limit", type=int, default=None, help="convert only the first N clips (for quick checks)")
+    build.add_argument("--skeleton", choices=SKELETONS, default="canonical",
+                       help="retargeting convention: canonical (default: rotations relative to each rig's rest, "
+                            "onto SMPL-22's canonical skeleton) or legacy (the rig's bone directions)")  # fmt: skip
     build.set_defaults(handler=_run_data_build)
 
 
@@ -41,7 +47,7 @@ def _run_data_build(args: argparse.Namespace) -> int:
 
     out_dir = args.out or default_dataset_dir()
     try:
-        build_dataset(args.source, out_dir, workers=args.workers, limit=args.limit)
+        build_dataset(args.source, out_dir, workers=args.workers, limit=args.limit, skeleton=args.skeleton)
     except DatasetError as error:
         raise CommandError(str(error)) from None
     return 0
@@ -118,8 +124,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = parser.parse_args(argv)
     from .model_files import ModelNotFoundError
 
+    def one_line_warning(message, category, filename, lineno, file=None, line=None) -> None:  # noqa: ANN001
+        print(f"mcm-ldm {args.command}: warning: {message}", file=sys.stderr)
+
     try:
-        return int(args.handler(args))
+        with warnings.catch_warnings():
+            warnings.showwarning = one_line_warning
+            return int(args.handler(args))
     except (CommandError, ModelNotFoundError) as error:
         print(f"mcm-ldm {args.command}: error: {error}", file=sys.stderr)
         return EXIT_USER_ERROR

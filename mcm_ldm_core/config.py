@@ -81,8 +81,9 @@ class DiffusionConfig:
     train_steps: int = 1000
     beta_start: float = 0.00085
     beta_end: float = 0.012
-    sample_steps: int = 50
-    guidance: float = 2.5
+    sample_steps: int = 50  # the default DDIM steps of a transfer (mcm_ldm_core.options)
+    guidance: float = 2.5  # the default guidance scale of a transfer
+    strength: float = 1.0  # the default edit strength of a transfer (1: from pure noise)
     style_dropout: float = 0.25  # probability of the null (zero) style in training
 
 
@@ -126,6 +127,10 @@ class ModelConfig:
 
     name: str = "default"
     window: int = 196  # training clip length in frames at 20 fps (feature rows)
+    # How rigs are put onto SMPL-22 for this model (retarget.canonical.SKELETONS): "canonical" (rotations relative
+    # to each rig's rest pose, onto SMPL-22's canonical rest skeleton), or "legacy" (each rig's bone directions;
+    # the models trained before the canonical skeleton, whose config.toml has no such key).
+    skeleton: str = "legacy"
     vae: VAEConfig = field(default_factory=VAEConfig)
     style: StyleEncoderConfig = field(default_factory=StyleEncoderConfig)
     denoiser: DenoiserConfig = field(default_factory=DenoiserConfig)
@@ -136,6 +141,9 @@ class ModelConfig:
     distill: DistillConfig = field(default_factory=DistillConfig)
     train_distill: TrainConfig = field(default_factory=TrainConfig)
     paired_fraction: float = 0.5  # share of LDM batches paired through the labels (DESIGN.md §4)
+
+    def __post_init__(self) -> None:
+        check_skeleton_name(self.skeleton)
 
     @property
     def latent_tokens(self) -> int:
@@ -149,6 +157,14 @@ class ModelConfig:
 
     def to_toml(self) -> str:
         return _to_toml(self.to_dict())
+
+
+def check_skeleton_name(skeleton: str) -> None:
+    """`ConfigError` unless ``skeleton`` names a retargeting convention (``retarget.canonical.SKELETONS``)."""
+    from retarget.canonical import SKELETONS
+
+    if skeleton not in SKELETONS:
+        raise ConfigError(f"skeleton must be one of {', '.join(SKELETONS)}, got {skeleton!r}")
 
 
 def _build(cls: type[T], data: dict[str, Any], where: str) -> T:

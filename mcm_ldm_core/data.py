@@ -34,6 +34,8 @@ FORMAT_VERSION = 1
 BVH_UNITS_TO_M = 0.01  # the Bandai Namco files are in centimetres
 VALIDATION_PERIOD = 7  # one take in seven of each (content, style) pair with 2+ takes goes to validation
 MIN_FRAMES_20FPS = 2
+DEFAULT_SKELETON = "canonical"  # the retargeting convention of new data sets (retarget.canonical.SKELETONS)
+LEGACY_SKELETON = "legacy"  # data sets built before the key existed
 _NAME_RE = re.compile(r"^dataset-(?P<part>\d+)_(?P<content>[a-z-]+)_(?P<style>[a-z-]+)_(?P<take>\d+)$")
 
 
@@ -89,7 +91,7 @@ def check_output_dir(out_dir: Path) -> None:
 # ---------------------------------------------------------------------------------------------------------------
 
 
-def _extract(archive: Path, raw_dir: Path) -> None:
+def extract_archive(archive: Path, raw_dir: Path) -> None:
     """Extract ``archive`` under ``raw_dir`` once (a marker records which archive was extracted)."""
     marker = raw_dir / f".{archive.name}.extracted"
     stamp = f"{archive.stat().st_size} {int(archive.stat().st_mtime)}"
@@ -112,7 +114,7 @@ def find_clips(source: Path, raw_dir: Path) -> list[Path]:
     archives = sorted(source.glob("bandai-namco-*.tar.xz")) if source.is_dir() else [source]
     if archives:
         for archive in archives:
-            _extract(archive, raw_dir)
+            extract_archive(archive, raw_dir)
         search_root = raw_dir
     else:
         search_root = source
@@ -156,20 +158,22 @@ def assign_split(part: int, content: str, style: str, take_rank: int, num_takes:
 # ---------------------------------------------------------------------------------------------------------------
 
 
-def convert_clip(bvh_path: Path, joint_map: JointMap) -> tuple[np.ndarray, np.ndarray]:
-    """Joints (T, 22, 3) float32 in metres at 20 fps and features (T-1, 263) float32 of one BVH clip."""
+def convert_clip(bvh_path: Path, joint_map: JointMap, skeleton: str = DEFAULT_SKELETON
+                 ) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
+    """Joints (T, 22, 3) float32 in metres at 20 fps and features (T-1, 263) float32 of one BVH clip, put onto
+    SMPL-22 in the retargeting convention ``skeleton`` (``retarget.canonical.SKELETONS``)."""
     clip = read_bvh(bvh_path)
-    joints_m, _ = bvh_to_smpl22(clip, units_to_m=BVH_UNITS_TO_M, joint_map=joint_map)
+    joints_m, _ = bvh_to_smpl22(clip, units_to_m=BVH_UNITS_TO_M, joint_map=joint_map, skeleton=skeleton)
     if len(joints_m) < MIN_FRAMES_20FPS:
         raise ValueError(f"only {len(joints_m)} frames at 20 fps (need {MIN_FRAMES_20FPS})")
     features = features_from_joints(joints_m)
     return joints_m.astype(np.float32), features.astype(np.float32)
 
 
-def _convert_job(job: tuple[Path, JointMap]) -> _Converted:
-    path, joint_map = job
+def _convert_job(job: tuple[Path, JointMap, str]) -> _Converted:
+    path, joint_map, skeleton = job
     try:
-        joints, features = convert_clip(path, joint_map)
+        joints, features = convert_clip(path, joint_map, skeleton)
     except (BVHError, MappingError, RetargetError, ValueError) as error:
         return path, None, None, str(error)
     return path, joints, features, ""
@@ -178,7 +182,7 @@ def _convert_job(job: tuple[Path, JointMap]) -> _Converted:
 _Converted = tuple[Path, np.ndarray | None, np.ndarray | None, str]  # path, joints, features, reason skipped
 
 
-def _converted(jobs: list[tuple[Path, JointMap]], workers: int) -> Iterator[_Converted]:
+def _converted(jobs: list[tuple[Path, JointMap, str]], workers: int) -> Iterator[_Converted]:
     if workers <= 1:
         yield from map(_convert_job, jobs)
         return
@@ -192,10 +196,12 @@ def build_dataset(
     *,
     workers: int | None = None,
     limit: int | None = None,
+    skeleton: str = DEFAULT_SKELETON,
     progress: bool = True,
     log=print,
 ) -> dict:
-    """Build the data set from ``source`` into ``out_dir``; returns the index. ``limit`` keeps the first N clips."""
+    """Build the data set from ``source`` into ``out_dir``; returns the index. ``limit`` keeps the first N clips;
+    ``skeleton``: the retargeting convention (a model trains on a data set of its own ``skeleton``)."""
     from tqdm import tqdm
 
     out_dir = Path(out_dir)
@@ -219,7 +225,7 @@ def build_dataset(
         takes.setdefault((part, content, style), []).append(take)
 
     workers = workers or min(os.cpu_count() or 1, 4)
-    jobs = [(path, joint_map) for path, _ in labelled]
+    jobs = [(path, joint_map, skeleton) for path, _ in labelled]
     records: list[ClipRecord] = []
     joints_rows: list[np.ndarray] = []
     feature_rows: list[np.ndarray] = []
@@ -248,6 +254,7 @@ def build_dataset(
         "version": FORMAT_VERSION,
         "source": str(Path(source).resolve()),
         "joint_map": json.loads(joint_map.to_json()),
+        "skeleton": skeleton,
         "clips": [asdict(r) for r in records],
         "skipped": skipped,
     }
@@ -294,6 +301,7 @@ class Dataset:
     joints: np.ndarray
     features: np.ndarray
     normalizer: Normalizer
+    skeleton: str = LEGACY_SKELETON  # the retargeting convention its clips were put onto SMPL-22 with
 
     @classmethod
     def load(cls, root: str | Path) -> Dataset:
@@ -309,7 +317,8 @@ class Dataset:
         clips = [ClipRecord(**c) for c in index["clips"]]
         joints = np.load(root / "joints.npy", mmap_mode="r")
         features = np.load(root / "features.npy", mmap_mode="r")
-        return cls(root, clips, joints, features, Normalizer.load(root / "stats.npz"))
+        skeleton = index.get("skeleton", LEGACY_SKELETON)
+        return cls(root, clips, joints, features, Normalizer.load(root / "stats.npz"), skeleton)
 
     def clip_joints(self, record: ClipRecord) -> np.ndarray:
         """(frames, 22, 3) metres at 20 fps."""

@@ -16,6 +16,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .options import steps_to_run
+
 EpsFn = Callable[[np.ndarray, int], np.ndarray]
 
 
@@ -81,14 +83,31 @@ def ddim_sample(
     alphas_cumprod: np.ndarray,
     num_steps: int,
     callback: Callable[[int, int], None] | None = None,
+    *,
+    strength: float = 1.0,
+    z_init: np.ndarray | None = None,
 ) -> np.ndarray:
-    """Run DDIM from ``noise`` (the initial z_T) to a clean latent; ``callback(step_index, num_steps)``."""
+    """Run DDIM to a clean latent; ``callback(step_index, steps_run)`` after each step.
+
+    ``strength`` 1: from ``noise`` (the initial z_T) through all ``num_steps`` steps. ``strength`` S < 1 (SDEdit,
+    diffusers' img2img ``strength``): only the last round(S * num_steps) steps of that schedule run, from ``z_init``
+    (a clean latent of the same shape) noised with ``noise`` to the first of them.
+    """
     scheduler = DDIMScheduler(alphas_cumprod)
     scheduler.set_timesteps(num_steps)
     assert scheduler.timesteps is not None
-    z = noise
-    for i, t in enumerate(scheduler.timesteps):
+    run = steps_to_run(num_steps, strength)
+    if not 0.0 < strength <= 1.0 or run < 1:
+        raise ValueError(f"strength must be in (0, 1] and run at least one of {num_steps} steps, got {strength}")
+    timesteps = scheduler.timesteps[num_steps - run :]
+    if strength == 1.0:
+        z = noise
+    else:
+        if z_init is None or z_init.shape != noise.shape:
+            raise ValueError("a strength below 1 needs z_init, a clean latent shaped like the noise")
+        z = add_noise(z_init, noise, np.full(len(noise), timesteps[0]), alphas_cumprod)
+    for i, t in enumerate(timesteps):
         z = scheduler.step(eps_fn(z, int(t)), int(t), z)
         if callback is not None:
-            callback(i + 1, num_steps)
+            callback(i + 1, run)
     return z

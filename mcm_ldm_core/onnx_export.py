@@ -55,6 +55,7 @@ from .model_files import (
     VAE_WEIGHTS_FILE,
     ModelFolder,
     ModelNotFoundError,
+    write_manifest,
 )
 from .onnx_int8 import write_int8_graphs
 from .runtime.backend import PRECISIONS
@@ -205,8 +206,9 @@ def export_onnx(model: str | Path | None, out_dir: str | Path,
 
     ``out_dir`` becomes a complete model folder: when it is not ``model`` itself, the model's files (configuration,
     statistics, presets, weights) are copied there first, since the graphs read their weights from the
-    safetensors files beside them. Then the int8 versions of the sampling graphs (:mod:`mcm_ldm_core.onnx_int8`).
-    Returns the ``.onnx`` files written; ``progress(name)`` is called per graph.
+    safetensors files beside them. Then the int8 versions of the sampling graphs (:mod:`mcm_ldm_core.onnx_int8`),
+    and last the folder's ``MANIFEST.json`` (:func:`~mcm_ldm_core.model_files.write_manifest`). Returns the
+    ``.onnx`` files written; ``progress(name)`` is called per graph.
     """
     try:
         import onnx
@@ -216,7 +218,7 @@ def export_onnx(model: str | Path | None, out_dir: str | Path,
     from .onnx_graphs import CONTRIB_DOMAIN, graph_modules
     from .runtime.torch_backend import TorchBackend
 
-    folder = ModelFolder.load(model)
+    folder = ModelFolder.load(model, warn_unverified=False)  # often a training run, which has no manifest
     assert folder.path is not None
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -264,4 +266,5 @@ def export_onnx(model: str | Path | None, out_dir: str | Path,
     for graph_name in set(ONNX_FILES) - set(modules):  # e.g. a content encoder left by an earlier export
         for precision in PRECISIONS:
             (out_dir / graph_file(graph_name, precision)).unlink(missing_ok=True)
+    write_manifest(out_dir)  # every change to the folder ends with a new manifest
     return written

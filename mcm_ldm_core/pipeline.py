@@ -20,7 +20,10 @@ are recovered: the output's root path and heading are the content's exactly (up 
 and the whole body around the root stay the model's. ``"model"`` keeps the model's own root dims.
 
 Conditions are cached in a `StyleTransferSession`: the VAE encoding and trajectory embedding of the content and the
-style embedding are computed once; ``run(guidance, seed, steps)`` only samples, denoises and decodes.
+style embedding are computed once; ``run(options)`` only samples, denoises and decodes. Every setting of a run is a
+`~mcm_ldm_core.options.SamplingOptions` (defaults and ranges from the model's configuration). With an edit
+strength below 1 (SDEdit), sampling starts from the content's own latent (the VAE encoding of its windows, root
+dims included, cached too) noised to the step the edit starts at.
 """
 
 from __future__ import annotations
@@ -29,7 +32,7 @@ import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Literal, Union
+from typing import Union
 
 import numpy as np
 
@@ -38,6 +41,7 @@ from retarget import smpl22
 from .diffusion import EpsFn, ddim_sample, guided, scaled_linear_alphas_cumprod
 from .footlock import lock_feet
 from .model_files import ModelFolder
+from .options import SamplingOptions
 from .motion import (
     FEATURE_DIM,
     FOOT_CONTACTS,
@@ -65,7 +69,6 @@ TRAJECTORY_DIMS = slice(ROOT_YAW_VELOCITY.start, ROOT_LINEAR_VELOCITY.stop)  # d
 # Dims copied from the content with trajectory "keep": root yaw velocity, root x/z velocity, root local x/z velocity.
 KEEP_TRAJECTORY_DIMS = np.r_[TRAJECTORY_DIMS, LOCAL_VELOCITIES.start, LOCAL_VELOCITIES.start + 2]
 
-Trajectory = Literal["keep", "model"]
 MotionInput = np.ndarray  # joints (T, 22, 3) or features (T-1, 263)
 StyleInput = Union[str, np.ndarray]  # a preset name, joints, features, or a style embedding (E,)
 Progress = Callable[[int, int], None]
@@ -224,9 +227,11 @@ class _ContentCondition:
     features: np.ndarray  # (R, 263) canonical, R feature rows
     placement: Placement | None
     starts: list[int]
-    mu: np.ndarray  # (K, N, L)
+    mu: np.ndarray  # (K, N, L): the content condition (root dims 0..2 zeroed, as in training)
     logvar: np.ndarray  # (K, N, L)
     trajectory_emb: np.ndarray  # (K, D)
+    windows: np.ndarray  # (K, W, 263) normalised feature windows
+    motion_latent: np.ndarray | None = None  # (K, N, L): VAE mean of the full windows (the SDEdit start), on demand
 
 
 # ----------------------------------------------------------------------------------------------------------------
@@ -244,14 +249,18 @@ class StyleTransferSession:
     the style encoder (not needed for presets and embeddings); ``run`` draws the noise, denoises and decodes only.
     """
 
-    def __init__(self, model: ModelFolder | str | Path | None = None, backend: Backend | None = None, *,
-                 device: str = "auto", backend_name: str = "auto", threads: int | None = None,
-                 precision: str = "float32"):  # fmt: skip
+    def __init__(self, model: ModelFolder | str | Path | None = None, runtime: Backend | None = None, *,
+                 options: SamplingOptions | None = None, **changes: object):  # fmt: skip
+        """``options`` (default: the model's), changed by ``changes`` (field names, e.g. ``backend="onnx"``): the
+        session's defaults for `run`. ``runtime``: the networks (a `Backend`); by default the one the options'
+        ``backend``, ``device``, ``threads`` and ``precision`` choose (`load_backend`)."""
         self.model = _resolve_model(model)
-        if backend is None:
-            backend = load_backend(self.model, backend=backend_name, device=device, threads=threads,
-                                   precision=precision)  # fmt: skip
-        self.backend = backend
+        options = (options or SamplingOptions.defaults(self.model.config)).replace(**changes)
+        self.options = options.validate(self.model.config)
+        if runtime is None:
+            runtime = load_backend(self.model, backend=self.options.backend, device=self.options.device,
+                                   threads=self.options.threads, precision=self.options.precision)  # fmt: skip
+        self.backend = runtime
         self._content: _ContentCondition | None = None
         self._style: np.ndarray | None = None
         self._encode_seconds = 0.0
@@ -286,8 +295,18 @@ class StyleTransferSession:
             mu=np.asarray(mu, np.float32),
             logvar=np.asarray(logvar, np.float32),
             trajectory_emb=np.asarray(trajectory_emb, np.float32),
+            windows=windows,
         )
         self._encode_seconds += time.perf_counter() - begin
+
+    def _motion_latent(self) -> np.ndarray:
+        """The content's own latent (K, N, L) (the VAE mean of its full windows), the start of an edit; cached."""
+        content = self._content
+        assert content is not None
+        if content.motion_latent is None:
+            mu, _ = self.backend.encode_motion(content.windows)
+            content.motion_latent = np.asarray(mu, np.float32)
+        return content.motion_latent
 
     def style_embedding(self, style: StyleInput | Sequence[StyleInput], weights: Sequence[float] | None = None
                         ) -> np.ndarray:  # fmt: skip
@@ -332,44 +351,55 @@ class StyleTransferSession:
 
     # -- sampling -----------------------------------------------------------------------------------------------
 
-    def run(
-        self,
-        guidance: float | None = None,
-        seed: int = 0,
-        steps: int | None = None,
-        *,
-        trajectory: Trajectory = "keep",
-        foot_lock: bool = True,
-        progress: Progress | None = None,
-    ) -> TransferResult:
-        """Stylize the prepared content. ``guidance``/``steps`` default to the model's configuration (2.5 / 50 for
-        the shipped model); guidance 1.0 uses the conditional prediction alone (no unconditional batch)."""
+    def run(self, options: SamplingOptions | None = None, *, progress: Progress | None = None,
+            **changes: object) -> TransferResult:  # fmt: skip
+        """Stylize the prepared content with ``options`` (default: the session's), changed by ``changes`` (option
+        names: ``guidance``, ``steps``, ``strength``, ``seed``, ``trajectory``, ``foot_lock``); `OptionsError` (a
+        ValueError) for values the model does not accept. The backend options were used when the session opened.
+        Guidance 1.0 uses the conditional prediction alone (no unconditional batch)."""
         if self._content is None or self._style is None:
             raise RuntimeError("call prepare() (or set_content() and set_style()) before run()")
-        if trajectory not in ("keep", "model"):
-            raise ValueError(f"trajectory must be 'keep' or 'model', got {trajectory!r}")
-        cfg = self.model.config
-        guidance = cfg.diffusion.guidance if guidance is None else float(guidance)
-        steps = cfg.diffusion.sample_steps if steps is None else int(steps)
-        content = self._content
+        options = (options or self.options).replace(**changes).validate(self.model.config)
         seconds = {"prepare": self._encode_seconds}
         self._encode_seconds = 0.0
         begin = time.perf_counter()
+        z0 = _sample(self.backend, self.model, [self._sampling_inputs(options)], options, progress)[0]
+        seconds["denoise"] = time.perf_counter() - begin
+        begin = time.perf_counter()
+        result = self._decode(z0, trajectory=options.trajectory, foot_lock=options.foot_lock)
+        seconds["decode"] = time.perf_counter() - begin
+        seconds["total"] = seconds["prepare"] + seconds["denoise"] + seconds["decode"]
+        result.seconds = seconds
+        return result
 
-        # Noise: one stream, drawn window by window (a window's noise does not depend on how many follow it).
-        rng = np.random.default_rng(seed)
+    def _sampling_inputs(self, options: SamplingOptions) -> _SamplingInputs:
+        """The prepared pair's sampler inputs with ``options.seed``: one noise stream, drawn window by window (a
+        window's noise does not depend on how many follow it)."""
+        content, style = self._content, self._style
+        if content is None or style is None:
+            raise RuntimeError("call prepare() (or set_content() and set_style()) before run()")
+        rng = np.random.default_rng(options.seed)
         num_windows, tokens, latent_dim = content.mu.shape
         draws = np.stack([rng.standard_normal((2, tokens, latent_dim)) for _ in range(num_windows)])
-        z_content = (content.mu + np.exp(0.5 * content.logvar) * draws[:, 0]).astype(np.float32)
-        style = np.broadcast_to(self._style, (num_windows, len(self._style))).astype(np.float32)
-        eps_fn = guided_eps_fn(self.backend, cfg.denoiser.guidance_input, z_content, style, content.trajectory_emb,
-                               guidance)  # fmt: skip
-        alphas_cumprod = scaled_linear_alphas_cumprod(cfg.diffusion.train_steps, cfg.diffusion.beta_start,
-                                                      cfg.diffusion.beta_end)  # fmt: skip
-        z0 = ddim_sample(eps_fn, draws[:, 1], alphas_cumprod, steps, callback=progress)
-        seconds["denoise"] = time.perf_counter() - begin
+        return _SamplingInputs(
+            z_content=(content.mu + np.exp(0.5 * content.logvar) * draws[:, 0]).astype(np.float32),
+            style=np.broadcast_to(style, (num_windows, len(style))).astype(np.float32),
+            trajectory_emb=content.trajectory_emb,
+            noise=draws[:, 1],
+            z_init=self._motion_latent() if options.strength < 1.0 else None,
+        )
 
-        begin = time.perf_counter()
+    def reconstruct(self) -> TransferResult:
+        """The prepared content through the VAE alone (its own latent decoded as `run` decodes, trajectory kept, no
+        foot lock): the closest any transfer can come to the content (the floor of self-transfer errors)."""
+        if self._content is None:
+            raise RuntimeError("call set_content() before reconstruct()")
+        return self._decode(self._motion_latent(), trajectory="keep", foot_lock=False)
+
+    def _decode(self, z0: np.ndarray, *, trajectory: str, foot_lock: bool) -> TransferResult:
+        """Latents (K, N, L) of the content's windows -> the blended, smoothed motion in the content's placement."""
+        content = self._content
+        assert content is not None
         decoded = self.model.normalizer.denormalize(self.backend.decode_latent(z0.astype(np.float32)))
         features = blend_windows(decoded, content.starts, len(content.features))
         features = gaussian_smooth(features, DECODE_SMOOTHING_FRAMES).astype(np.float32)
@@ -382,9 +412,53 @@ class StyleTransferSession:
             joints = lock_feet(joints, contacts)
         if content.placement is not None:
             joints = content.placement.to_world(joints)
-        seconds["decode"] = time.perf_counter() - begin
-        seconds["total"] = seconds["prepare"] + seconds["denoise"] + seconds["decode"]
-        return TransferResult(features=features, joints=joints.astype(np.float32), contacts=contacts, seconds=seconds)
+        return TransferResult(features=features, joints=joints.astype(np.float32), contacts=contacts)
+
+
+@dataclass
+class _SamplingInputs:
+    """What the sampler needs for one pair's K windows."""
+
+    z_content: np.ndarray  # (K, N, L) the sampled content condition
+    style: np.ndarray  # (K, E)
+    trajectory_emb: np.ndarray  # (K, D)
+    noise: np.ndarray  # (K, N, L)
+    z_init: np.ndarray | None  # (K, N, L) the content's own latent (edits below strength 1), else None
+
+
+def _sample(backend: Backend, model: ModelFolder, pairs: Sequence[_SamplingInputs], options: SamplingOptions,
+            progress: Progress | None) -> list[np.ndarray]:  # fmt: skip
+    """Denoise the windows of every pair in shared network calls; the clean latents (K, N, L) of each pair."""
+    cfg = model.config
+    names = ("z_content", "style", "trajectory_emb", "noise")
+    joined = {name: np.concatenate([getattr(p, name) for p in pairs]) for name in names}
+    z_init = np.concatenate([p.z_init for p in pairs]) if options.strength < 1.0 else None
+    eps_fn = guided_eps_fn(backend, cfg.denoiser.guidance_input, joined["z_content"], joined["style"],
+                           joined["trajectory_emb"], options.guidance)  # fmt: skip
+    alphas_cumprod = scaled_linear_alphas_cumprod(cfg.diffusion.train_steps, cfg.diffusion.beta_start,
+                                                  cfg.diffusion.beta_end)  # fmt: skip
+    z0 = ddim_sample(eps_fn, joined["noise"], alphas_cumprod, options.steps, callback=progress,
+                     strength=options.strength, z_init=z_init)  # fmt: skip
+    ends = np.cumsum([len(p.noise) for p in pairs])
+    return np.split(z0, ends[:-1])
+
+
+def transfer_pairs(model: ModelFolder | str | Path | None, runtime: Backend | None,
+                   pairs: Sequence[tuple[MotionInput, StyleInput]], options: SamplingOptions | None = None, *,
+                   progress: Progress | None = None, **changes: object) -> list[TransferResult]:  # fmt: skip
+    """Many (content, style) pairs with every window of every pair in one network call per sampling step (the
+    throughput path). Pair k samples with seed ``options.seed + k``: its result is what a `StyleTransferSession`
+    gives that pair alone with that seed (up to float rounding of the larger batch)."""
+    first = StyleTransferSession(model, runtime, options=options, **changes)
+    sessions = [first] + [StyleTransferSession(first.model, first.backend, options=first.options)
+                          for _ in range(len(pairs) - 1)]  # fmt: skip
+    for session, (content, style) in zip(sessions, pairs):
+        session.prepare(content, style)
+    options = first.options
+    inputs = [session._sampling_inputs(options.replace(seed=options.seed + k)) for k, session in enumerate(sessions)]
+    latents = _sample(first.backend, first.model, inputs, options, progress)
+    return [session._decode(z0, trajectory=options.trajectory, foot_lock=options.foot_lock)
+            for session, z0 in zip(sessions, latents)]  # fmt: skip
 
 
 def guided_eps_fn(backend: Backend, guidance_input: bool, z_content: np.ndarray, style: np.ndarray,
@@ -421,7 +495,7 @@ def guided_eps_fn(backend: Backend, guidance_input: bool, z_content: np.ndarray,
         z = z_t.astype(np.float32)
         timesteps = np.full(2 * batch, t, dtype=np.int64)
         eps = backend.predict_noise(np.concatenate([z, z]), timesteps, doubled_content, doubled_style,
-                                    doubled_trajectory)  # fmt: skip
+                                    doubled_trajectory, shared_halves=True)  # fmt: skip
         return eps[:batch], eps[batch:]
 
     return guided(eps_cond_uncond, guidance)
@@ -434,27 +508,20 @@ def transfer(
     content: MotionInput,
     style: StyleInput | Sequence[StyleInput],
     *,
-    guidance: float | None = None,
-    steps: int | None = None,
-    seed: int = 0,
-    trajectory: Trajectory = "keep",
-    foot_lock: bool = True,
+    options: SamplingOptions | None = None,
     model: ModelFolder | str | Path | None = None,
-    backend: Backend | None = None,
+    runtime: Backend | None = None,
     style_weights: Sequence[float] | None = None,
     progress: Progress | None = None,
-    device: str = "auto",
-    backend_name: str = "auto",
-    threads: int | None = None,
-    precision: str = "float32",
+    **changes: object,
 ) -> TransferResult:
     """Stylize ``content`` with ``style`` in one call (see `StyleTransferSession` to re-run cheaply).
 
-    ``model``: a `ModelFolder`, a model folder path or None (the shipped model); ``backend``: a `Backend` (default:
-    :func:`~mcm_ldm_core.runtime.load_backend` with ``backend_name`` ("auto", "onnx" or "torch"), ``device``,
-    ``threads`` and ``precision`` ("float32", or "int8" on ONNX)). Same inputs and seed -> the same result.
+    ``model``: a `ModelFolder`, a model folder path or None (the shipped model); ``options``: a `SamplingOptions`
+    (default: the model's), changed by ``changes`` (any of its field names: ``guidance=4``, ``strength=1``,
+    ``backend="onnx"``, ...); ``runtime``: a `Backend` (default: the one the options name). Same inputs and seed ->
+    the same result.
     """
-    session = StyleTransferSession(model, backend, device=device, backend_name=backend_name, threads=threads,
-                                   precision=precision)  # fmt: skip
+    session = StyleTransferSession(model, runtime, options=options, **changes)
     session.prepare(content, style, style_weights)
-    return session.run(guidance, seed, steps, trajectory=trajectory, foot_lock=foot_lock, progress=progress)
+    return session.run(progress=progress)

@@ -30,6 +30,8 @@ Parsing rules and decisions (each one has a test in ``tests/retarget/test_bvh.py
   channel. Fewer frame lines than ``Frames:`` says (a truncated file) is an error; **more frame lines than**
   ``Frames:`` **says is an error too** (we refuse to guess which count is right). ``Frames: 0`` is valid.
   The frame count is never used to allocate memory, so a file claiming 10^12 frames fails quickly.
+* Readers that need motion (``mcm_ldm_core.motion_io``) pass ``min_frames=1``: then ``Frames: 0`` (a
+  skeleton-only file) is a :class:`BVHError` at the ``Frames:`` line, like a file with no MOTION section.
 * ``Frame Time`` missing, zero, negative or not finite: :class:`BVHError`. (Blender instead guesses the scene
   frame rate for a missing one and skips updating the scene fps for zero; we prefer a clear error.)
 * Values must be finite numbers (NaN and inf are errors, also after scaling).
@@ -436,18 +438,21 @@ def _decode(data: bytes, source: str) -> str:
         return data.decode("latin-1")  # names in legacy encodings; never fails
 
 
-def parse_bvh(text: str | bytes, *, scale: float = 1.0, source: str = "<string>") -> BVHClip:
+def parse_bvh(text: str | bytes, *, scale: float = 1.0, source: str = "<string>", min_frames: int = 0) -> BVHClip:
     """Parse BVH text (``str``, or ``bytes`` which may be gzip-compressed) into a :class:`BVHClip`.
 
     Args:
         text: the file contents.
         scale: multiplies every length (OFFSETs, End Sites, position channels).
         source: the name used in error messages.
+        min_frames: fewer frames than this is an error (0, the default, accepts skeleton-only files;
+            1 refuses them, for readers that need a motion).
 
     Raises:
         BVHError: for any malformed input, with ``source`` and the line number in the message.
     """
     scale = _check_scale(scale)
+    min_frames = int(min_frames)
     if isinstance(text, (bytes, bytearray, memoryview)):
         text = _decode(bytes(text), source)
     text = text.removeprefix("\ufeff")
@@ -463,7 +468,7 @@ def parse_bvh(text: str | bytes, *, scale: float = 1.0, source: str = "<string>"
     tokens.next("HIERARCHY")
 
     skeleton = _parse_hierarchy(tokens, scale)
-    frame_time, motion = _parse_motion(tokens, skeleton, scale)
+    frame_time, motion = _parse_motion(tokens, skeleton, scale, min_frames)
     return BVHClip(skeleton=skeleton, frame_time_s=frame_time, motion=motion)
 
 
@@ -512,6 +517,8 @@ def _parse_hierarchy(tokens: _Tokens, scale: float) -> BVHSkeleton:
         if tok is None:
             if stack:
                 raise tokens.error(f"unexpected end of file inside JOINT {names[stack[-1][0]]} (missing '}}')")
+            if names:
+                raise tokens.error("unexpected end of file, expected 'MOTION' (a hierarchy without motion)")
             raise tokens.error("unexpected end of file, expected 'MOTION'")
         up = tok.upper()  # [blender-case]
         if not stack:
@@ -604,7 +611,9 @@ def _parse_hierarchy(tokens: _Tokens, scale: float) -> BVHSkeleton:
     )
 
 
-def _parse_motion(tokens: _Tokens, skeleton: BVHSkeleton, scale: float) -> tuple[float, np.ndarray]:
+def _parse_motion(
+    tokens: _Tokens, skeleton: BVHSkeleton, scale: float, min_frames: int = 0
+) -> tuple[float, np.ndarray]:
     lines = tokens.lines
     source = tokens.source
     n = len(lines)
@@ -625,6 +634,9 @@ def _parse_motion(tokens: _Tokens, skeleton: BVHSkeleton, scale: float) -> tuple
         raise BVHError(source, i + 1, f"frame count must be a non-negative integer, got {m.group(1)[:40]!r}")
     frames_line = i + 1
     frame_count = int(m.group(1))
+    if frame_count < min_frames:
+        what = "no motion (a skeleton-only file)" if frame_count == 0 else f"at least {min_frames} are needed"
+        raise BVHError(source, frames_line, f"'Frames: {frame_count}': {what}")
 
     i = next_nonblank(i + 1)
     if i >= n:
@@ -680,8 +692,10 @@ def _parse_motion(tokens: _Tokens, skeleton: BVHSkeleton, scale: float) -> tuple
     return frame_time, motion
 
 
-def read_bvh(path: str | os.PathLike, *, scale: float = 1.0) -> BVHClip:
+def read_bvh(path: str | os.PathLike, *, scale: float = 1.0, min_frames: int = 0) -> BVHClip:
     """Read a ``.bvh`` or ``.bvh.gz`` file; lengths are multiplied by ``scale`` (0.01: centimetres -> metres).
+
+    ``min_frames``: as for :func:`parse_bvh` (1 refuses skeleton-only files).
 
     Raises:
         BVHError: malformed file (message ``<path>:<line>: ...``).
@@ -689,7 +703,7 @@ def read_bvh(path: str | os.PathLike, *, scale: float = 1.0) -> BVHClip:
     """
     source = os.fspath(path)
     data = Path(path).read_bytes()
-    return parse_bvh(data, scale=scale, source=source)
+    return parse_bvh(data, scale=scale, source=source, min_frames=min_frames)
 
 
 # ----------------------------------------------------------------------------------------------------------------

@@ -5,8 +5,9 @@ from __future__ import annotations
 import numpy as np
 
 from .bvh import BVHClip, BVHSkeleton
+from .canonical import rig_to_smpl22, smpl22_to_rig
 from .mapping import JointMap, detect_mapping
-from .retarget import SMPL_FPS, Rig, from_smpl22, to_smpl22
+from .retarget import SMPL_FPS, Rig
 
 
 def rig_from_bvh(skeleton: BVHSkeleton, units_to_m: float) -> Rig:
@@ -16,14 +17,25 @@ def rig_from_bvh(skeleton: BVHSkeleton, units_to_m: float) -> Rig:
 
 
 def bvh_to_smpl22(
-    clip: BVHClip, *, units_to_m: float, joint_map: JointMap | None = None, out_fps: float = SMPL_FPS
+    clip: BVHClip,
+    *,
+    units_to_m: float,
+    joint_map: JointMap | None = None,
+    out_fps: float = SMPL_FPS,
+    skeleton: str = "legacy",
+    rest_frame: int | None = None,
 ) -> tuple[np.ndarray, JointMap]:
-    """SMPL-22 joints (T', 22, 3) in metres at ``out_fps`` and the joint map used (auto-detected by default)."""
-    skeleton = clip.skeleton
+    """SMPL-22 joints (T', 22, 3) in metres at ``out_fps`` and the joint map used (auto-detected by default).
+
+    ``skeleton``: "legacy" (`retarget.to_smpl22`: the rig's bone directions) or "canonical"
+    (`canonical.to_canonical_smpl22`: rotations relative to the rest pose, or to frame ``rest_frame``).
+    """
+    bvh_skeleton = clip.skeleton
     if joint_map is None:
-        joint_map = detect_mapping(skeleton.names, skeleton.parents)
-    rig = rig_from_bvh(skeleton, units_to_m)
-    joints_m = to_smpl22(clip.world_positions(), rig, joint_map, fps=clip.fps, out_fps=out_fps)
+        joint_map = detect_mapping(bvh_skeleton.names, bvh_skeleton.parents)
+    rig = rig_from_bvh(bvh_skeleton, units_to_m)
+    joints_m = rig_to_smpl22(skeleton, rig, joint_map, clip.local_rotations(), clip.local_translations(),
+                             fps=clip.fps, out_fps=out_fps, rest_frame=rest_frame)  # fmt: skip
     return joints_m, joint_map
 
 
@@ -35,26 +47,32 @@ def smpl22_to_bvh(
     joint_map: JointMap | None = None,
     fps: float = SMPL_FPS,
     keep_frame_count: bool = True,
+    skeleton: str = "legacy",
+    rest_frame: int | None = None,
 ) -> BVHClip:
     """A clip on ``reference``'s skeleton and frame time posed like ``joints_m`` (T, 22, 3) at ``fps``.
 
     Twist and unmapped joints come from ``reference``; with ``keep_frame_count`` the result has the reference's
-    number of frames (times past the motion's end hold its last pose).
+    number of frames (times past the motion's end hold its last pose). ``skeleton`` names the convention of
+    ``joints_m`` ("legacy" or "canonical", as `bvh_to_smpl22`); ``rest_frame`` (canonical only) is a frame of
+    ``reference`` taken as the reference pose.
     """
-    skeleton = reference.skeleton
+    bvh_skeleton = reference.skeleton
     if joint_map is None:
-        joint_map = detect_mapping(skeleton.names, skeleton.parents)
-    rig = rig_from_bvh(skeleton, units_to_m)
-    rotations, translations = from_smpl22(
+        joint_map = detect_mapping(bvh_skeleton.names, bvh_skeleton.parents)
+    rig = rig_from_bvh(bvh_skeleton, units_to_m)
+    rotations, translations = smpl22_to_rig(
+        skeleton,
         joints_m,
         rig,
         joint_map,
+        rest_frame=rest_frame,
         fps=fps,
         out_fps=reference.fps,
         reference=(reference.local_rotations(), reference.local_translations()),
         num_frames=reference.num_frames if keep_frame_count else None,
     )
-    return BVHClip.from_local(skeleton, reference.frame_time_s, rotations, translations)
+    return BVHClip.from_local(bvh_skeleton, reference.frame_time_s, rotations, translations)
 
 
 # Plausible standing heights (m) for a humanoid rig; a BVH file's units are chosen to land inside.

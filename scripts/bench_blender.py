@@ -38,7 +38,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--backend", default="onnx", choices=["auto", "onnx", "onnx_int8", "torch"])
     parser.add_argument("--frames", type=int, default=300)
-    parser.add_argument("--steps", type=int, default=50)
+    parser.add_argument("--steps", type=int, default=None, help="DDIM steps (default: the model's)")
     parser.add_argument("--repeat", type=int, default=3)
     parser.add_argument("--threads", type=int, default=0, help="inference threads (0: the runtime's default)")
     parser.add_argument("--content", help="content BVH (default: a real walk from ../shared/data)")
@@ -70,7 +70,8 @@ def main() -> None:
     settings.content_action = action
     settings.style_action = bpy.data.actions["style"]
     settings.backend = args.backend
-    settings.steps = args.steps
+    if args.steps is not None:
+        settings.steps = args.steps
 
     times = []
     for k in range(args.repeat + 1):
@@ -87,11 +88,12 @@ def main() -> None:
     transfer_job.write_result(job, result)
     write_s = time.perf_counter() - begin - read_s - infer_s
     live.remember(scene.name, job, job.output_name)
-    live_s = min(live.apply(scene.name, g) for g in (3.0, 3.5, 4.0))
+    live_s = min(live.apply(scene.name, g, settings.strength) for g in (3.0, 3.5, 4.0))
 
     backend = f"{type(job.session.backend).__name__} {job.session.backend.precision}"
     print(f"Blender {bpy.app.version_string}, {backend}, {os.cpu_count()} CPUs, {args.frames} frames at {fps:g} fps "
-          f"({args.frames / fps:.1f} s), {args.steps} steps, guidance {request.guidance}")  # fmt: skip
+          f"({args.frames / fps:.1f} s), {request.options.steps} steps, guidance {request.options.guidance}, "
+          f"strength {request.options.strength}")  # fmt: skip
     print(f"transfer_style end to end: first call {times[0]:.2f} s (model loading included), "
           f"warm best {min(times[1:]):.2f} s over {args.repeat}")  # fmt: skip
     print(f"warm phases: read + retarget {read_s:.2f} s, inference {infer_s:.2f} s "

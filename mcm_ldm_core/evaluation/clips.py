@@ -54,7 +54,7 @@ class ArchiveClips:
     """Clips of the Bandai Namco archives in ``source`` (extracted once into the user cache), labelled and split
     exactly as ``data.build_dataset`` does; each clip is converted the first time its features are asked for."""
 
-    def __init__(self, source: Path):
+    def __init__(self, source: Path, skeleton: str):
         from retarget.bvh import read_bvh
         from retarget.mapping import detect_mapping
 
@@ -74,26 +74,32 @@ class ArchiveClips:
             self._paths[path.stem] = path
         first = read_bvh(labelled[0][0])
         self._joint_map = detect_mapping(first.skeleton.names, first.skeleton.parents)
+        self._skeleton = skeleton
         self._cache: dict[str, np.ndarray] = {}
 
     def features(self, clip: EvalClip) -> np.ndarray:
         if clip.name not in self._cache:
             try:
-                _, features = convert_clip(self._paths[clip.name], self._joint_map)
+                _, features = convert_clip(self._paths[clip.name], self._joint_map, self._skeleton)
             except (OSError, ValueError) as error:
                 raise EvalDataError(f"cannot convert {clip.name}: {error}") from None
             self._cache[clip.name] = features
         return self._cache[clip.name]
 
 
-def open_clips(data: Path | None, source: Path | None) -> ClipSource:
-    """The built data set at ``data`` when it holds one, else the archives in ``source``."""
+def open_clips(data: Path | None, source: Path | None, skeleton: str) -> ClipSource:
+    """The built data set at ``data`` when it holds one, else the archives in ``source``; its clips on SMPL-22 in
+    the retargeting convention ``skeleton`` (the model's; a data set built with another is an error)."""
     if data is not None and (Path(data) / "index.json").exists():
         try:
-            return DatasetClips(Dataset.load(data))
+            dataset = Dataset.load(data)
         except DatasetError as error:
             raise EvalDataError(str(error)) from None
+        if dataset.skeleton != skeleton:
+            raise EvalDataError(f"the data set at {data} was built with the {dataset.skeleton!r} skeleton, the model "
+                                f"uses {skeleton!r}: rebuild it with `mcm-ldm data build --skeleton {skeleton}`")
+        return DatasetClips(dataset)
     if source is not None and Path(source).exists():
-        return ArchiveClips(Path(source))
+        return ArchiveClips(Path(source), skeleton)
     raise EvalDataError(f"no data set at {data} (run `mcm-ldm data build`) and no source archives at {source} "
                         f"(give --source DIR with bandai-namco-*.tar.xz)")  # fmt: skip

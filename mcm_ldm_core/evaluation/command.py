@@ -14,10 +14,12 @@ from pathlib import Path
 from typing import Any
 
 from ..data import default_dataset_dir
+from ..options import BACKENDS, DEVICES
 
 DEFAULT_PAIRS, QUICK_PAIRS = 100, 6
 REFERENCE_PER_CELL, QUICK_REFERENCE_PER_CELL = 8, 2
 PREVIEW_PAIRS, QUICK_PREVIEW_PAIRS = 3, 1
+FAMILY_CLIPS = 10  # clips per rig family for self-transfer (and pairs for cross-family style transfer)
 DEFAULT_SOURCE = Path(__file__).resolve().parents[2].parent / "shared" / "data"  # a checkout's ../shared/data
 
 
@@ -42,9 +44,9 @@ def add_eval_parser(subparsers: argparse._SubParsersAction) -> None:
     ev.add_argument("--networks", type=Path, default=None,
                     help="evaluation networks folder (classifiers + baseline; default: the shipped one)")  # fmt: skip
     ev.add_argument("--seed", type=int, default=0, help="seed of the pairs and of the sampling (default 0)")
-    ev.add_argument("--backend", choices=("auto", "onnx", "torch"), default="auto",
+    ev.add_argument("--backend", choices=BACKENDS, default="auto",
                     help="backend of our model (default auto: as the pipeline picks it)")  # fmt: skip
-    ev.add_argument("--device", choices=("auto", "cpu", "cuda"), default="auto", help="device of our model")
+    ev.add_argument("--device", choices=DEVICES, default="auto", help="device of our model")
     ev.set_defaults(handler=run_eval)
 
 
@@ -96,8 +98,17 @@ def evaluate(args: argparse.Namespace) -> dict[str, Any]:
 
     from ..model_files import ModelFolder
     from ..runtime.onnx_backend import has_onnx_files
-    from .clips import open_clips
-    from .evaluator import BASELINE_ROW, DEFAULT_ROW, Evaluator, RowSpec, canonical_joints, full_rows, quick_rows
+    from .clips import EvalDataError, open_clips
+    from .evaluator import (
+        BASELINE_ROW,
+        DEFAULT_ROW,
+        Evaluator,
+        RowSpec,
+        canonical_joints,
+        default_strength,
+        full_rows,
+        quick_rows,
+    )
     from .networks_io import EVAL_MODEL_DIR, AdaINTransfer, MotionClassifiers
     from .pairs import Pair, make_pairs, reference_clips
     from .report import plot_tradeoff, quality_bar, write_preview, write_report
@@ -105,12 +116,17 @@ def evaluate(args: argparse.Namespace) -> dict[str, Any]:
     started = time.perf_counter()
     ablations = {} if args.quick else _ablations(args.ablation)
     ours = None if args.model == "default" else Path(args.model)
-    int8 = has_onnx_files(ModelFolder.load(ours), "int8")
+    ours_folder = ModelFolder.load(ours)
+    int8 = has_onnx_files(ours_folder, "int8")
+    skeleton = ours_folder.config.skeleton
     rows = quick_rows() if args.quick else full_rows(list(ablations), int8=int8)
     count = args.pairs or (QUICK_PAIRS if args.quick else DEFAULT_PAIRS)
     networks = args.networks or EVAL_MODEL_DIR
     classifiers, baseline = MotionClassifiers(networks), AdaINTransfer(networks)
-    clips = open_clips(args.data or default_dataset_dir(), args.source)
+    if classifiers.config.skeleton != skeleton:
+        raise EvalDataError(f"the evaluation networks in {networks} were trained on the "
+                            f"{classifiers.config.skeleton!r} skeleton, the model uses {skeleton!r}")  # fmt: skip
+    clips = open_clips(args.data or default_dataset_dir(), args.source, skeleton)
     usable = [c for c in clips.clips if c.content in classifiers.contents and c.style in classifiers.styles]
     other_split = "train" if args.split == "val" else "val"
     pairs = make_pairs(usable, count, classifiers.contents, classifiers.styles, seed=args.seed, split=args.split)
@@ -127,7 +143,7 @@ def evaluate(args: argparse.Namespace) -> dict[str, Any]:
     ceiling = evaluator.classifier_accuracy(ceiling_clips)
     reference_embeddings = evaluator.embed(references)
     preview_pairs = pairs[: QUICK_PREVIEW_PAIRS if args.quick else PREVIEW_PAIRS]
-    preview_rows = {DEFAULT_ROW: "ours g 2.5", BASELINE_ROW.name: "AdaIN baseline"}
+    preview_rows = {DEFAULT_ROW: "ours", BASELINE_ROW.name: "AdaIN baseline"}
     preview_indices = {p.index for p in preview_pairs}
 
     def keep(pair: Pair, row: RowSpec) -> bool:
@@ -136,6 +152,13 @@ def evaluate(args: argparse.Namespace) -> dict[str, Any]:
     with tqdm(total=len(pairs), desc="eval pairs", unit="pair", file=sys.stderr) as bar:
         results, kept = evaluator.run(rows, pairs, progress=lambda done, total: bar.update(1), keep=keep)
     summaries = [r.summary(pairs, reference_embeddings) for r in results]
+    families = {}
+    if not args.quick:
+        from .families import evaluate_families
+
+        print("eval: rig families (self-transfer, cross-family style transfer) ...", file=sys.stderr)
+        families = evaluate_families(evaluator.session("ours"), clips, classifiers, args.source, args.split,
+                                     FAMILY_CLIPS, skeleton)  # fmt: skip
     report = {
         "model": args.model,
         "model_weights_sha256": weight_digests(models["ours"]),
@@ -148,6 +171,9 @@ def evaluate(args: argparse.Namespace) -> dict[str, Any]:
         "reference_clips": len(references),
         "rows": summaries,
         "bar": [asdict(item) for item in quality_bar({s["name"]: s for s in summaries})],
+        "default_strength": ours_folder.config.diffusion.strength,
+        "strength_rule": default_strength({s["name"]: s for s in summaries}),
+        "families": families,
         "pair_clips": [
             {"content": p.content.name, "style": p.style.name, "reference": p.reference.name} for p in pairs
         ],  # fmt: skip

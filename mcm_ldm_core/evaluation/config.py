@@ -12,7 +12,7 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
-from ..config import CONFIG_DIR, ConfigError, TrainConfig, _build, _to_toml
+from ..config import CONFIG_DIR, ConfigError, TrainConfig, _build, _to_toml, check_skeleton_name
 
 EVAL_CONFIG_NAME = "eval"
 
@@ -51,10 +51,14 @@ class BaselineConfig:
 class EvalConfig:
     name: str = EVAL_CONFIG_NAME
     window: int = 64  # frames of every window (feature rows at 20 fps), as the shipped model
+    skeleton: str = "legacy"  # the data set's retargeting convention (config.ModelConfig.skeleton)
     classifier: ClassifierConfig = field(default_factory=ClassifierConfig)
     baseline: BaselineConfig = field(default_factory=BaselineConfig)
     train_classifier: TrainConfig = field(default_factory=TrainConfig)
     train_baseline: TrainConfig = field(default_factory=TrainConfig)
+
+    def __post_init__(self) -> None:
+        check_skeleton_name(self.skeleton)
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)

@@ -18,7 +18,9 @@ from typing import Any, Literal
 
 import numpy as np
 
+from ..model_files import ModelFolder
 from ..motion import FPS, joints_from_features
+from ..options import SamplingOptions
 from ..pipeline import StyleTransferSession
 from .clips import ClipSource, EvalClip
 from .metrics import (
@@ -33,28 +35,38 @@ from .networks_io import AdaINTransfer, MotionClassifiers
 from .pairs import Pair
 
 TSI_MAX_SECONDS = 10.0  # the bar's TSI is on clips up to 10 s
+SAMPLING_KEYS = ("guidance", "steps", "strength", "trajectory", "foot_lock", "precision")  # reported per model row
 RowKind = Literal["real", "content", "style", "baseline", "model"]
 KeptOutputs = dict[tuple[int, str], np.ndarray]  # (pair index, row name) -> output joints (T, 22, 3)
 
 
 @dataclass(frozen=True)
 class RowSpec:
-    """One row of the report. ``model``: a key of the evaluation's models (``ours`` or an ablation's label)."""
+    """One row of the report. ``model``: a key of the evaluation's models (``ours`` or an ablation's label).
+
+    Model rows only: the sampling options that differ from the model's defaults (None: the model's default,
+    `SamplingOptions.defaults`); the seed is the evaluation's, plus the pair's index."""
 
     name: str
     kind: RowKind
     group: str  # "reference", "baseline", "ours", "ablation"
-    model: str | None = None  # the settings below are for model rows only
+    model: str | None = None
     guidance: float | None = None
     steps: int | None = None
+    strength: float | None = None
     trajectory: str | None = None
     foot_lock: bool | None = None
-    precision: str = "float32"  # "int8": the ONNX backend's int8 sampling graphs
+    precision: str | None = None  # "int8": the ONNX backend's int8 sampling graphs
+
+    def options(self, defaults: SamplingOptions, seed: int) -> SamplingOptions:
+        """This row's sampling options on top of a model's ``defaults``."""
+        return defaults.replace(guidance=self.guidance, steps=self.steps, strength=self.strength,
+                                trajectory=self.trajectory, foot_lock=self.foot_lock, seed=seed)  # fmt: skip
 
 
-def model_row(name: str, group: str, model: str, guidance: float = 2.5, steps: int = 50, trajectory: str = "keep",
-              foot_lock: bool = True, precision: str = "float32") -> RowSpec:  # fmt: skip
-    return RowSpec(name, "model", group, model, guidance, steps, trajectory, foot_lock, precision)
+def model_row(name: str, group: str, model: str, **changes: Any) -> RowSpec:
+    """A row of ``model`` with the sampling options ``changes`` (field names of `RowSpec`)."""
+    return RowSpec(name, "model", group, model, **changes)
 
 
 REFERENCE_ROWS = (
@@ -63,11 +75,15 @@ REFERENCE_ROWS = (
     RowSpec("style copy", "style", "reference"),
 )
 BASELINE_ROW = RowSpec("AdaIN baseline (Aberman et al. 2020)", "baseline", "baseline")
-DEFAULT_ROW = "ours (g 2.5, keep, foot lock, 50 steps)"  # the shipped defaults: the row the quality bar judges
+DEFAULT_ROW = "ours (the model's defaults)"  # the shipped defaults: the row the quality bar judges
+STRENGTH_SWEEP = (0.5, 0.6, 0.7, 0.8, 0.9, 1.0)  # edit strengths scored to choose the default (`default_strength`)
+STRENGTH_SRA_DROP = 0.03  # the default strength may lose at most this much SRA against strength 1 ...
+STRENGTH_SRA_MIN = 0.85  # ... and must keep at least this SRA
 OURS_ROWS = (
     model_row("ours g 1.0", "ours", "ours", guidance=1.0),
     model_row(DEFAULT_ROW, "ours", "ours"),
     model_row("ours g 4.0", "ours", "ours", guidance=4.0),
+    *(model_row(f"ours strength {s:g}", "ours", "ours", strength=s) for s in STRENGTH_SWEEP),
     model_row("ours trajectory model", "ours", "ours", trajectory="model"),
     model_row("ours no foot lock", "ours", "ours", foot_lock=False),
     model_row("ours 20 steps (fast preview)", "ours", "ours", steps=20),
@@ -85,6 +101,17 @@ def ablation_rows(labels: Sequence[str]) -> list[RowSpec]:
 def full_rows(ablations: Sequence[str], int8: bool = False) -> list[RowSpec]:
     """Every row; `INT8_ROW` with ``int8`` (our model has int8 graphs)."""
     return [*REFERENCE_ROWS, BASELINE_ROW, *OURS_ROWS, *([INT8_ROW] if int8 else []), *ablation_rows(ablations)]
+
+
+def default_strength(rows: dict[str, dict[str, Any]]) -> float | None:
+    """The lowest swept strength whose SRA is at least max(SRA at strength 1 - 3 points, 85 %): the default rule
+    (edits keep the most of the content that still transfers the style); None before the sweep has run."""
+    sra = {s: rows[f"ours strength {s:g}"]["sra"] for s in STRENGTH_SWEEP if f"ours strength {s:g}" in rows}
+    if 1.0 not in sra:
+        return None
+    floor = max(sra[1.0] - STRENGTH_SRA_DROP, STRENGTH_SRA_MIN)
+    passing = [s for s, value in sra.items() if value >= floor - 1e-9]
+    return min(passing) if passing else 1.0
 
 
 def quick_rows() -> list[RowSpec]:
@@ -109,14 +136,17 @@ class Sample:
 class RowResult:
     spec: RowSpec
     samples: list[Sample] = field(default_factory=list)
+    options: SamplingOptions | None = None  # what a model row ran with (its first pair's seed)
 
     def summary(self, pairs: Sequence[Pair], reference_embeddings: np.ndarray) -> dict[str, Any]:
         contents = np.array([p.target[0] for p in pairs])
         styles = np.array([p.target[1] for p in pairs])
         tsi = [s.tsi_m for s in self.samples if s.tsi_m is not None]
         seconds = [s.seconds for s in self.samples if s.seconds is not None]
+        sampling = {} if self.options is None else {name: getattr(self.options, name) for name in SAMPLING_KEYS}
         return {
             **{k: v for k, v in asdict(self.spec).items() if v is not None},
+            **sampling,
             "pairs": len(self.samples),
             "cra": accuracy(np.array([s.content for s in self.samples]), contents),
             "sra": accuracy(np.array([s.style for s in self.samples]), styles),
@@ -145,12 +175,17 @@ class Evaluator:
         self.models, self.seed, self.backend, self.device = models, seed, backend, device
         self._sessions: dict[tuple[str, str], StyleTransferSession] = {}  # (model key, precision) -> session
 
+    def session(self, model: str, precision: str = "float32") -> StyleTransferSession:
+        """The session of a model of the evaluation (``ours`` or an ablation's label), created once."""
+        return self._session((model, precision))
+
     def _session(self, key: tuple[str, str]) -> StyleTransferSession:
         if key not in self._sessions:
             model, precision = key
+            folder = ModelFolder.load(self.models[model])
             backend, device = (self.backend, self.device) if precision == "float32" else ("onnx", "cpu")
-            self._sessions[key] = StyleTransferSession(self.models[model], device=device, backend_name=backend,
-                                                       precision=precision)  # fmt: skip
+            options = SamplingOptions.defaults(folder.config, backend=backend, device=device, precision=precision)
+            self._sessions[key] = StyleTransferSession(folder, options=options)
         return self._sessions[key]
 
     def backends(self) -> dict[str, str]:
@@ -188,7 +223,7 @@ class Evaluator:
             content_joints = canonical_joints(content)
             prepared: dict[tuple[str, str], float] = {}
             for result in results:
-                joints, seconds = self._output(result.spec, pair, content, style, prepared)
+                joints, seconds = self._output(result, pair, content, style, prepared)
                 result.samples.append(self.score(joints, content_joints, seconds))
                 if keep is not None and keep(pair, result.spec):
                     kept[(pair.index, result.spec.name)] = joints
@@ -196,9 +231,10 @@ class Evaluator:
                 progress(done + 1, len(pairs))
         return results, kept
 
-    def _output(self, spec: RowSpec, pair: Pair, content: np.ndarray, style: np.ndarray,
+    def _output(self, row: RowResult, pair: Pair, content: np.ndarray, style: np.ndarray,
                 prepared: dict[tuple[str, str], float]) -> tuple[np.ndarray, float | None]:  # fmt: skip
         """The row's output joints for one pair and the seconds it took (None for copies)."""
+        spec = row.spec
         if spec.kind == "real":
             return canonical_joints(self.clips.features(pair.reference)), None
         if spec.kind == "content":
@@ -212,12 +248,14 @@ class Evaluator:
             joints = self.baseline.transfer(content, style)
             return joints, time.perf_counter() - begin
         assert spec.model is not None
-        key = (spec.model, spec.precision)
+        key = (spec.model, spec.precision or "float32")
         session = self._session(key)
         if key not in prepared:  # one prepare per pair and session; every row of the session pays for it
             session.prepare(content, style)
             prepared[key] = time.perf_counter() - begin
             begin = time.perf_counter()
-        result = session.run(spec.guidance, self.seed + pair.index, spec.steps, trajectory=spec.trajectory or "keep",
-                             foot_lock=bool(spec.foot_lock))  # fmt: skip
+        options = spec.options(session.options, self.seed + pair.index)
+        if row.options is None:
+            row.options = options
+        result = session.run(options)
         return result.joints, prepared[key] + time.perf_counter() - begin

@@ -22,7 +22,7 @@ import torch
 from safetensors.torch import load_file
 
 from ..files import write_atomically
-from ..model_files import MODELS_DIR, STATS_FILE
+from ..model_files import MODELS_DIR, STATS_FILE, verify_model_folder, write_manifest
 from ..motion import Normalizer, features_from_joints, joints_from_features
 from ..pipeline import KEEP_TRAJECTORY_DIMS, blend_windows, crop_windows, window_starts
 from ..training.windows import crop, tile_starts
@@ -66,6 +66,7 @@ class MotionClassifiers:
 
     def __init__(self, folder: Path = EVAL_MODEL_DIR):
         folder = Path(folder)
+        verify_model_folder(folder)
         self.config = read_eval_config(folder)
         self.normalizer = Normalizer.load(_need(folder / STATS_FILE))
         labels = json.loads(_need(folder / LABELS_FILE).read_text())
@@ -102,6 +103,7 @@ class AdaINTransfer:
 
     def __init__(self, folder: Path = EVAL_MODEL_DIR):
         folder = Path(folder)
+        verify_model_folder(folder)
         self.config = read_eval_config(folder)
         self.normalizer = Normalizer.load(_need(folder / STATS_FILE))
         self.network = AdaINBaseline(self.config.baseline, self.config.window)
@@ -145,4 +147,5 @@ def pack_eval_folder(source: Path, target: Path = EVAL_MODEL_DIR) -> list[Path]:
         else:
             write_atomically(out, lambda tmp, name=name: tmp.write_bytes((source / name).read_bytes()))
         written.append(out)
+    written.append(write_manifest(target))
     return written

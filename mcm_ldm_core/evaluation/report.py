@@ -85,6 +85,23 @@ def markdown_bar(items: Sequence[BarItem]) -> str:
     return "\n".join(lines)
 
 
+def markdown_families(families: dict[str, dict[str, Any]], default_strength: float) -> str:
+    """Self-transfer per rig family (mm, root-relative, 20 fps) at the default strength and at 1, the VAE floor,
+    contact agreement and cross-family SRA."""
+    lines = ["| family | clips | VAE floor mean / wrists / feet | strength | self-transfer mean / wrists / feet | "
+             "contact agreement | cross-family SRA |", "|---|---:|---|---:|---|---:|---:|"]  # fmt: skip
+    for family, entry in families.items():
+        floor = entry["vae_floor"]
+        floor_text = f"{floor['mean_mm']:.0f} / {floor['wrists_mm']:.0f} / {floor['feet_mm']:.0f}"
+        sra = _fmt(entry.get("cross_family_sra"), True)
+        for strength, figures in entry["strengths"].items():
+            mark = " (default)" if float(strength) == default_strength else ""
+            lines.append(f"| {family} | {entry['clips']} | {floor_text} | {strength}{mark} | "
+                         f"{figures['mean_mm']:.0f} / {figures['wrists_mm']:.0f} / {figures['feet_mm']:.0f} | "
+                         f"{_fmt(figures['contact_agreement'], True)} | {sra} |")  # fmt: skip
+    return "\n".join(lines)
+
+
 def markdown_report(report: dict[str, Any]) -> str:
     ceiling = report["classifier_accuracy"]
     parts = [
@@ -108,6 +125,12 @@ def markdown_report(report: dict[str, Any]) -> str:
         markdown_bar([BarItem(**item) for item in report["bar"]]),
         "",
     ]
+    if report.get("families"):
+        parts += ["## Rig families: self-transfer and cross-family style transfer", "",
+                  markdown_families(report["families"], report["default_strength"]), ""]  # fmt: skip
+    if report.get("strength_rule") is not None:
+        parts += [f"Default-strength rule (lowest swept strength with SRA >= max(SRA at 1 - 3 points, 85 %)): "
+                  f"{report['strength_rule']:g} (configured default: {report['default_strength']:g}).", ""]
     return "\n".join(parts)
 
 

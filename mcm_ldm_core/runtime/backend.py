@@ -9,16 +9,15 @@ drawn by the caller in numpy, so the same seed gives the same result on every ba
 
 from __future__ import annotations
 
+import ctypes.util
+import sys
 from pathlib import Path
 from typing import Protocol, runtime_checkable
 
 import numpy as np
 
 from ..model_files import ModelFolder
-
-BACKENDS = ("auto", "onnx", "torch")
-DEVICES = ("auto", "cpu", "cuda")
-PRECISIONS = ("float32", "int8")  # int8: the ONNX backend only (see onnx_backend.PRECISIONS)
+from ..options import BACKENDS, DEVICES, PRECISIONS, OptionsError, check_threads
 
 
 class BackendError(RuntimeError):
@@ -55,12 +54,16 @@ class Backend(Protocol):
         style: np.ndarray,
         trajectory_emb: np.ndarray,
         guidance: np.ndarray | None = None,
+        *,
+        shared_halves: bool = False,
     ) -> np.ndarray:
         """Denoiser: z_t (B, N, L), t (B,) int64, z_content (B, N, L), style (B, E), trajectory_emb (B, D) -> eps.
 
         ``guidance`` (B,) float32: the guidance scales w, given exactly when the model has
         ``denoiser.guidance_input`` (a guidance-distilled student; eps is then the guided noise); a ValueError
-        when given to a model without it or left out for one with it."""
+        when given to a model without it or left out for one with it. ``shared_halves``: the caller's promise that
+        the batch is two halves (the conditional and the null-style rows of classifier-free guidance) with the
+        same z_content, t and trajectory_emb, so a backend may compute what depends on those once."""
         ...
 
 
@@ -72,8 +75,23 @@ def check_guidance_argument(guidance_input: bool, guidance: np.ndarray | None) -
         raise ValueError("this model has no guidance input: combine its conditional and null-style predictions")
 
 
+def cuda_driver_present() -> bool:
+    """Whether an NVIDIA driver is installed (so a CUDA GPU can be there), found without importing torch: the
+    kernel driver on Linux, ``nvcuda.dll`` on Windows; never on macOS."""
+    if sys.platform == "darwin":
+        return False
+    if sys.platform.startswith("linux"):
+        return Path("/proc/driver/nvidia/version").exists() or any(Path("/dev").glob("nvidia[0-9]*"))
+    if sys.platform == "win32":
+        return ctypes.util.find_library("nvcuda") is not None
+    return True  # another platform: let torch say
+
+
 def _torch_sees_cuda() -> bool:
-    """Whether torch imports here and sees a CUDA GPU (False without torch)."""
+    """Whether torch imports here and sees a CUDA GPU (False without torch, and without importing torch when no
+    NVIDIA driver is installed: importing torch costs seconds)."""
+    if not cuda_driver_present():
+        return False
     try:
         import torch
     except (ImportError, OSError):  # OSError: a torch build whose CUDA libraries are missing
@@ -96,8 +114,10 @@ def load_backend(model: ModelFolder | str | Path | None = None, backend: str = "
         raise BackendError(f"unknown backend {backend!r} (use {', '.join(BACKENDS)})")
     if device not in DEVICES:
         raise BackendError(f"unknown device {device!r} (use {', '.join(DEVICES)})")
-    if threads is not None and threads < 1:
-        raise BackendError(f"threads must be at least 1, got {threads}")
+    try:
+        check_threads(threads)
+    except OptionsError as error:
+        raise BackendError(str(error)) from None
     if precision not in PRECISIONS:
         raise BackendError(f"unknown precision {precision!r} (use {', '.join(PRECISIONS)})")
     folder = model if isinstance(model, ModelFolder) else ModelFolder.load(model)

@@ -185,16 +185,12 @@ class OnnxBackend:
     def encode_trajectory(self, trajectory: np.ndarray) -> np.ndarray:
         return self._run("trajectory_encoder", trajectory=_float32(trajectory))[0]
 
-    def content_tokens(self, z_content: np.ndarray, t: np.ndarray) -> np.ndarray:
-        """Content tokens (B, C, D) of z_content (B, N, L) at steps t (B,); a batch made of two equal halves (both
-        halves of classifier-free guidance) is encoded once."""
+    def content_tokens(self, z_content: np.ndarray, t: np.ndarray, shared_halves: bool = False) -> np.ndarray:
+        """Content tokens (B, C, D) of z_content (B, N, L) at steps t (B,); with ``shared_halves`` (the two halves
+        of classifier-free guidance, `Backend.predict_noise`) the first half is encoded and used for both."""
         z_content, t = _float32(z_content), np.ascontiguousarray(t, dtype=np.int64)
-        half = len(z_content) // 2
-        if (
-            len(z_content) % 2 == 0
-            and np.array_equal(z_content[:half], z_content[half:])
-            and np.array_equal(t[:half], t[half:])
-        ):
+        if shared_halves:
+            half = len(z_content) // 2
             tokens = self._run("content_encoder", z_content=z_content[:half], t=t[:half])[0]
             return np.concatenate([tokens, tokens])
         return self._run("content_encoder", z_content=z_content, t=t)[0]
@@ -207,12 +203,14 @@ class OnnxBackend:
         style: np.ndarray,
         trajectory_emb: np.ndarray,
         guidance: np.ndarray | None = None,
+        *,
+        shared_halves: bool = False,
     ) -> np.ndarray:
         check_guidance_argument(self.guidance_input, guidance)
         t = np.ascontiguousarray(t, dtype=np.int64)
         inputs = {"z_t": _float32(z_t), "t": t, "style": _float32(style), "trajectory_emb": _float32(trajectory_emb)}
         if guidance is None:
-            inputs["content"] = self.content_tokens(z_content, t)
+            inputs["content"] = self.content_tokens(z_content, t, shared_halves)
         else:  # the guided denoiser graph encodes the content itself
             inputs.update(z_content=_float32(z_content), guidance=_float32(guidance))
         return self._run("denoiser", **inputs)[0]

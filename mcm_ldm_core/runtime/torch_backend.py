@@ -104,6 +104,8 @@ class TorchBackend:
         style: np.ndarray,
         trajectory_emb: np.ndarray,
         guidance: np.ndarray | None = None,
+        *,
+        shared_halves: bool = False,  # the network runs the whole batch in one pass either way
     ) -> np.ndarray:
         check_guidance_argument(self.guidance_input, guidance)
         with torch.inference_mode():

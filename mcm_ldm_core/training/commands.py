@@ -19,11 +19,11 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+from ..options import DEVICES
 from . import TrainingError
 
 STAGE_NAMES = ("vae", "style", "ldm", "distill", "classifier", "baseline")
 EVAL_STAGE_NAMES = ("classifier", "baseline")  # trained with an evaluation configuration
-DEVICES = ("auto", "cpu", "cuda")
 TINY_CLIPS = 24  # the first training clips: on the Bandai Namco data, two part-1 contents in all their styles
 TINY_CONFIG = "tiny"
 DISTILL_CONFIG = "distill"  # the distill stage's default configuration (a student of the shipped model)
@@ -54,6 +54,9 @@ def add_train_parser(subparsers: argparse._SubParsersAction) -> None:
     train.add_argument("--max-minutes", type=float, default=None,
                        help="training time limit of the whole stage, across resumes (default: the config's)")
     train.add_argument("--max-steps", type=int, default=None, help="step limit of the stage (default: the config's)")
+    train.add_argument("--init", type=Path, default=None, metavar="MODEL_DIR",
+                       help="start the stage's network from the weights of this model (or run) folder: fine-tuning "
+                            "(the shapes must match; not with --resume)")  # fmt: skip
     train.set_defaults(handler=run_train)
 
 
@@ -64,10 +67,27 @@ def run_train(args: argparse.Namespace) -> int:
 
     try:
         train(args.stage, config=args.config, data=args.data, out=args.out, resume=args.resume, seed=args.seed,
-              device=args.device, tiny=args.tiny, max_minutes=args.max_minutes, max_steps=args.max_steps)  # fmt: skip
+              device=args.device, tiny=args.tiny, max_minutes=args.max_minutes, max_steps=args.max_steps,
+              init=args.init)  # fmt: skip
     except (TrainingError, DatasetError, ConfigError) as error:
         raise CommandError(str(error)) from None
     return 0
+
+
+def init_weights(built: Any, folder: Path, stage: str) -> Path:
+    """Load ``folder``'s weights of ``stage``'s exported network into it (the distill student: its
+    ``ldm.safetensors``); returns the file. `TrainingError` when the file is missing or does not fit."""
+    from safetensors.torch import load_file
+
+    path = folder / ("ldm.safetensors" if stage == "distill" else f"{stage}.safetensors")
+    if not path.is_file():
+        raise TrainingError(f"--init {folder}: no {path.name} there")
+    try:
+        built.exported.load_state_dict(load_file(str(path), device=str(built.device)))
+    except RuntimeError as error:
+        first = str(error).strip().splitlines()[0]
+        raise TrainingError(f"--init {path}: its weights do not fit this configuration ({first})") from None
+    return path
 
 
 def resolve_device(name: str) -> Any:
@@ -93,10 +113,12 @@ def train(
     tiny: bool = False,
     max_minutes: float | None = None,
     max_steps: int | None = None,
+    init: Path | None = None,
     progress: bool = True,
     log: Callable[[str], None] = print,
 ) -> dict[str, Any]:
-    """Train one stage into the run folder ``out``; returns its run.json entry."""
+    """Train one stage into the run folder ``out``; returns its run.json entry. ``init``: a model (or run) folder
+    whose weights of this stage's network the training starts from (fine-tuning)."""
     from ..config import load_config
     from ..data import Dataset, default_dataset_dir
     from ..evaluation.config import load_eval_config
@@ -116,6 +138,11 @@ def train(
     check_inputs(stage, run)
     dataset_dir = Path(data) if data is not None else default_dataset_dir()
     dataset = Dataset.load(dataset_dir)
+    if dataset.skeleton != cfg.skeleton:
+        raise TrainingError(
+            f"the data set at {dataset_dir} was built with the {dataset.skeleton!r} skeleton, the configuration "
+            f"{cfg.name!r} trains on {cfg.skeleton!r}: rebuild it with `mcm-ldm data build --skeleton {cfg.skeleton}`"
+        )
     train_clips, val_clips = dataset.split("train"), dataset.split("val")
     if stage == "classifier" and cfg.classifier.part:
         part = cfg.classifier.part
@@ -142,4 +169,8 @@ def train(
     info = RunInfo(cfg, seed, dataset_dir, len(train_clips), validation_split)
     seed_everything(seed)  # module initialisation is part of the seeded run
     built = build_stage(stage, cfg, train_windows, val_windows, dataset.normalizer, run, torch_device)
+    if init is not None:
+        if resume:
+            raise TrainingError("--init starts a stage from other weights; --resume continues this run: pick one")
+        log(f"{stage}: starting from {init_weights(built, Path(init), stage)}")
     return train_stage(built, train_cfg, run, info, resume=resume, progress=progress, log=log)

@@ -42,7 +42,7 @@ from torch.optim.swa_utils import AveragedModel, get_ema_multi_avg_fn
 from ..config import ModelConfig, TrainConfig, _build
 from ..evaluation.config import EvalConfig
 from ..files import write_atomically
-from ..model_files import CONFIG_FILE, STATS_FILE
+from ..model_files import CONFIG_FILE, STATS_FILE, TRAINING_RUN_FILE
 from ..motion import Normalizer
 from . import TrainingError
 
@@ -51,7 +51,7 @@ GRAD_CLIP_NORM = 1.0  # global gradient-norm clip of every stage
 # Training settings a resumed run may change: its length, and switching on a weight average (it starts from the
 # resumed weights).
 RESUMABLE_CHANGES = ("max_minutes", "max_steps", "ema_decay")
-RUN_FILE = "run.json"
+RUN_FILE = TRAINING_RUN_FILE
 
 
 # ---------------------------------------------------------------------------------------------------------------

@@ -93,7 +93,7 @@ def scenario_transfer(out: dict, content: str, style: str, backend: str = "auto"
     original = _fcurve_snapshot(bpy.data.actions["walk"])
     begin = time.perf_counter()
     result = bpy.ops.mcm_ldm.transfer_style(content_object="walk", content_action="walk", style_action="old",
-                                            guidance=2.5, backend=backend)  # fmt: skip
+                                            backend=backend)  # fmt: skip
     out["seconds"] = time.perf_counter() - begin
     out["result"] = sorted(result)
     action = walker.animation_data.action
@@ -132,8 +132,11 @@ def scenario_transfer(out: dict, content: str, style: str, backend: str = "auto"
     from addon import job
     from mcm_ldm_core.evaluation.metrics import foot_contact_share, foot_skate_ratio
 
+    from mcm_ldm_core.model_files import ModelFolder
+
+    skeleton = ModelFolder.load(None).config.skeleton
     for label, measured in (("content", bpy.data.actions["walk"]), ("result", action)):
-        joints = job.smpl22_joints(bpy.context, walker, measured, label)[3]
+        joints = job.smpl22_joints(bpy.context, walker, measured, label, skeleton)[3]
         out[f"skate_{label}"] = foot_skate_ratio(joints)
         out[f"contact_{label}"] = foot_contact_share(joints)
     # The same transfer through the numpy path (retarget's BVH I/O, no Blender): the add-on's rig I/O adds nothing.
@@ -142,11 +145,15 @@ def scenario_transfer(out: dict, content: str, style: str, backend: str = "auto"
     from retarget.bvh_smpl import bvh_to_smpl22, smpl22_to_bvh
 
     clip = read_bvh(content)
-    content_joints, joint_map = bvh_to_smpl22(clip, units_to_m=0.01)
-    style_joints, _ = bvh_to_smpl22(read_bvh(style), units_to_m=0.01)
-    reference = transfer(content_joints, style_joints, guidance=2.5, backend_name=backend)
-    on_rig = smpl22_to_bvh(reference.joints, clip, units_to_m=0.01, joint_map=joint_map)
-    out["skate_numpy_path"] = foot_skate_ratio(bvh_to_smpl22(on_rig, units_to_m=0.01, joint_map=joint_map)[0])
+    content_joints, joint_map = bvh_to_smpl22(clip, units_to_m=0.01, skeleton=skeleton)
+    style_joints, _ = bvh_to_smpl22(read_bvh(style), units_to_m=0.01, skeleton=skeleton)
+    from addon.engine import BACKEND_CHOICES
+
+    name, precision = BACKEND_CHOICES[backend]
+    reference = transfer(content_joints, style_joints, backend=name, precision=precision)
+    on_rig = smpl22_to_bvh(reference.joints, clip, units_to_m=0.01, joint_map=joint_map, skeleton=skeleton)
+    out["skate_numpy_path"] = foot_skate_ratio(bvh_to_smpl22(on_rig, units_to_m=0.01, joint_map=joint_map,
+                                                             skeleton=skeleton)[0])  # fmt: skip
     # A live-guidance update rewrites the same action in place.
     ANIMDATA.assign(walker, action)
     before = _fcurve_snapshot(action)
@@ -244,7 +251,8 @@ def scenario_errors(out: dict, content: str) -> None:
 
     before = state()
     request = transfer_job.Request(content_object="walk", content_action="walk", style_kind="PRESET",
-                                   style_preset="elderly", steps=5)  # fmt: skip
+                                   style_preset="elderly")  # fmt: skip
+    request.options = request.options.replace(steps=5)
     job = transfer_job.read_job(bpy.context, request)
     calls = []
 
@@ -368,14 +376,38 @@ def scenario_panel(out: dict, content: str) -> None:
     settings = bpy.context.scene.mcm_ldm
     panel = bpy.types.MCM_LDM_PT_style_transfer
     out["panel"] = {"category": panel.bl_category, "space": panel.bl_space_type, "region": panel.bl_region_type}
+    from mcm_ldm_core.model_files import ModelFolder
+    from mcm_ldm_core.options import SamplingOptions
+
+    defaults = SamplingOptions.defaults(ModelFolder.load(None).config)  # the shipped model's
+    out["model_defaults"] = [defaults.guidance, defaults.steps, defaults.strength, defaults.seed, defaults.trajectory,
+                             defaults.foot_lock]  # fmt: skip
+    sampling = ("guidance", "steps", "strength", "seed", "trajectory", "foot_lock")
+    out["panel_defaults"] = [settings.bl_rna.properties[name].default for name in sampling]
+    operator = bpy.ops.mcm_ldm.transfer_style.get_rna_type()
+    out["operator_defaults"] = [operator.properties[name].default for name in sampling]
+    out["update_defaults"] = [bpy.ops.mcm_ldm.update_guidance.get_rna_type().properties[name].default
+                              for name in ("guidance", "strength")]  # fmt: skip
     guidance = settings.bl_rna.properties["guidance"]
-    out["guidance"] = [guidance.default, guidance.hard_min, guidance.hard_max]
+    out["guidance"] = [guidance.hard_min, guidance.hard_max, guidance.soft_max]
+    from addon import batch
+
+    batch_args = batch._parser().parse_args(["--style-preset", "proud", "--actions", "walk*"])
+    out["batch_defaults"] = [getattr(batch.sampling_options(batch_args, "", None), name) for name in sampling]
     out["backends"] = [item.identifier for item in settings.bl_rna.properties["backend"].enum_items]
     out["style_sources"] = [item.identifier for item in settings.bl_rna.properties["style_source"].enum_items]
     from addon import engine, mapping_store, rig_io
 
     out["presets"] = engine.preset_names()
     out["drawn_auto"] = _draw_panel(bpy.context)
+    # Drawing the panel warms the model up off the main thread, without importing torch (no NVIDIA driver here).
+    import sys
+
+    warm_ups = list(engine._warm_ups.values())
+    for thread in warm_ups:
+        thread.join(120)
+    out["warmed_up"] = [len(warm_ups), len(engine._loaded)]
+    out["torch_imported"] = "torch" in sys.modules
     bpy.ops.mcm_ldm.detect_mapping()
     settings.style_source = "MIX"
     out["drawn_edit"] = _draw_panel(bpy.context)

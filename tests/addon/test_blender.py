@@ -124,12 +124,20 @@ def test_mixamo_and_rigify_names_map_automatically(
 def test_panel_settings_and_mapping_presets(blender_python: str, clip_paths: dict[str, Path], tmp_path: Path) -> None:
     out = run_scenario(blender_python, "panel", clip_paths["walk"], tmp_path=tmp_path)
     assert out["panel"] == {"category": "Style Transfer", "space": "VIEW_3D", "region": "UI"}
-    assert out["guidance"] == [2.5, 0.0, 6.0]
+    # every entry point's defaults are the shipped model's configuration
+    assert out["panel_defaults"] == out["operator_defaults"] == out["batch_defaults"] == out["model_defaults"]
+    assert out["update_defaults"] == out["model_defaults"][:1] + out["model_defaults"][2:3]
+    assert out["guidance"] == [0.0, 20.0, 6.0]  # the widest range any model allows; the slider: the shipped one's
     assert out["backends"] == ["auto", "onnx", "onnx_int8", "torch"]
+    assert out["warmed_up"] == [1, 1]  # the first draw loaded the model and backend in the background
+    from mcm_ldm_core.runtime.backend import cuda_driver_present
+
+    if not cuda_driver_present():
+        assert not out["torch_imported"]  # auto asks torch only where a GPU can be
     assert out["style_sources"] == ["ACTION", "PRESET", "MIX"]
     assert "elderly" in out["presets"]
-    for prop in ("content_object", "content_action", "style_source", "style_action", "guidance", "live", "steps",
-                 "seed", "backend", "trajectory", "foot_lock", "output_name"):  # fmt: skip
+    for prop in ("content_object", "content_action", "style_source", "style_action", "guidance", "live", "strength",
+                 "steps", "seed", "backend", "trajectory", "foot_lock", "output_name", "mcm_ldm_rest_source"):
         assert f"prop:{prop}" in out["drawn_auto"], prop
     assert "label:Detected: bandai_namco" in out["drawn_auto"]
     assert "operator:mcm_ldm.transfer_style" in out["drawn_auto"]

@@ -158,9 +158,9 @@ def test_distill_loss_falls_and_the_run_folder_is_a_model(distilled: Path) -> No
     assert {"w1_loss", "paired_loss"} <= set(val_lines[-1])
     model = ModelFolder.load(distilled)
     assert model.config.denoiser.guidance_input and model.style_presets
-    session = StyleTransferSession(distilled, backend_name="torch", device="cpu")
+    session = StyleTransferSession(distilled, backend="torch", device="cpu")
     session.prepare(demo_walk(duration_s=2.0), "elderly")
-    assert np.all(np.isfinite(session.run(2.5, seed=0, steps=5).joints))
+    assert np.all(np.isfinite(session.run(seed=0, steps=5).joints))
 
 
 def test_distill_refuses_a_teacher_of_another_size(synthetic_data: Path, tmp_path: Path) -> None:  # noqa: F811
@@ -185,7 +185,7 @@ class _CountingBackend:
     def __init__(self) -> None:
         self.calls: list[tuple[int, np.ndarray | None]] = []
 
-    def predict_noise(self, z_t, t, z_content, style, trajectory_emb, guidance=None):
+    def predict_noise(self, z_t, t, z_content, style, trajectory_emb, guidance=None, *, shared_halves=False):
         self.calls.append((len(z_t), guidance))
         return 0.1 * z_t
 
@@ -259,9 +259,9 @@ def test_distilled_onnx_matches_torch_after_full_sampling(distilled_half: Path, 
     content, style = demo_walk(duration_s=3.0), demo_walk(duration_s=2.0)[::-1].copy()
     joints = {}
     for name in ("torch", "onnx"):
-        session = StyleTransferSession(distilled_half, backend_name=name, device="cpu")
+        session = StyleTransferSession(distilled_half, backend=name, device="cpu")
         session.prepare(content, style)
-        joints[name] = session.run(guidance, seed=seed, steps=20).joints
+        joints[name] = session.run(guidance=guidance, seed=seed, steps=20).joints
     assert np.abs(joints["torch"] - joints["onnx"]).max() <= PARITY_M
 
 

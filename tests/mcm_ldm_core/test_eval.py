@@ -21,6 +21,7 @@ from mcm_ldm_core.evaluation.networks_io import PACKED_FILES, AdaINTransfer, Mot
 from mcm_ldm_core.evaluation.pairs import make_pairs, reference_clips
 from mcm_ldm_core.evaluation.report import quality_bar
 from mcm_ldm_core.data import Dataset
+from mcm_ldm_core.model_files import MANIFEST_FILE
 from mcm_ldm_core.training.commands import train
 from mcm_ldm_core.training.eval_stages import batch_hard_triplet
 from tests.data_helpers import DATA_DIR, MISSING_DATA_REASON, PART1_ARCHIVE
@@ -28,6 +29,7 @@ from tests.mcm_ldm_core.test_training import write_synthetic_dataset
 
 TINY_EVAL_CONFIG = """name = "eval-tiny"
 window = 16
+skeleton = "canonical"
 
 [classifier]
 channels = 16
@@ -148,7 +150,7 @@ def test_packed_networks_are_half_precision_and_load(synthetic: dict[str, Path],
     from safetensors.numpy import load_file
 
     packed = pack_eval_folder(synthetic["run"], tmp_path / "eval")
-    assert sorted(p.name for p in packed) == sorted(PACKED_FILES)
+    assert sorted(p.name for p in packed) == sorted([*PACKED_FILES, MANIFEST_FILE])  # the manifest proves them intact
     assert all(v.dtype == np.float16 for v in load_file(str(tmp_path / "eval" / "classifier.safetensors")).values())
     assert not any(k.startswith("discriminator") for k in load_file(str(tmp_path / "eval" / "baseline.safetensors")))
     dataset = Dataset.load(synthetic["data"])

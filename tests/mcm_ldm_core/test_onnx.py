@@ -18,6 +18,7 @@ from mcm_ldm_core.model_files import (
     ModelFolder,
     ModelNotFoundError,
     pack_model_folder,
+    write_manifest,
 )
 from mcm_ldm_core.pipeline import StyleTransferSession
 from mcm_ldm_core.runtime import BackendError, load_backend
@@ -103,10 +104,10 @@ def test_tiny_transfer_matches_torch_after_full_sampling(tiny_half: Path, guidan
     content, style = demo_walk(duration_s=3.0), demo_walk(duration_s=2.0)[::-1].copy()
     results = {}
     for name in ("torch", "onnx"):
-        session = StyleTransferSession(tiny_half, backend_name=name, device="cpu")
+        session = StyleTransferSession(tiny_half, backend=name, device="cpu")
         assert session.backend.name == name
         session.prepare(content, style)
-        results[name] = session.run(guidance, seed=5, steps=10)
+        results[name] = session.run(guidance=guidance, seed=5, steps=10)
     assert np.abs(results["torch"].joints - results["onnx"].joints).max() <= PARITY_M
     np.testing.assert_array_equal(results["torch"].contacts, results["onnx"].contacts)
 
@@ -118,7 +119,7 @@ def test_shipped_model_onnx_matches_torch(style: str, seed: int) -> None:
     content = demo_walk(duration_s=4.0)  # two windows
     joints = {}
     for name in ("torch", "onnx"):
-        session = StyleTransferSession(backend_name=name, device="cpu")
+        session = StyleTransferSession(backend=name, device="cpu")
         session.prepare(content, style)
         joints[name] = session.run(seed=seed, steps=50).joints
     assert np.abs(joints["torch"] - joints["onnx"]).max() <= PARITY_M
@@ -163,6 +164,7 @@ def test_graphs_refuse_repacked_weights(tiny_half: Path, tmp_path: Path) -> None
         (folder / path.name).write_bytes(path.read_bytes())
     tensors = load_file(str(folder / LDM_WEIGHTS_FILE))
     save_file({k: v.astype(np.float32) for k, v in tensors.items()}, str(folder / LDM_WEIGHTS_FILE))  # new offsets
+    write_manifest(folder)  # the weights re-exported, the graphs not
     with pytest.raises(BackendError, match="re-export"):
         load_backend(folder, backend="onnx")
     assert main(["export", "onnx", "--model", str(folder)]) == 0

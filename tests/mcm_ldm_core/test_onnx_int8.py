@@ -10,7 +10,7 @@ import pytest
 
 from mcm_ldm_core.cli import EXIT_USER_ERROR, main
 from mcm_ldm_core.demo_clip import demo_walk
-from mcm_ldm_core.model_files import DEFAULT_MODEL_DIR, ModelFolder
+from mcm_ldm_core.model_files import DEFAULT_MODEL_DIR, ModelFolder, write_manifest
 from mcm_ldm_core.pipeline import StyleTransferSession
 from mcm_ldm_core.runtime import BackendError, load_backend
 from mcm_ldm_core.runtime.onnx_backend import SAMPLING_GRAPHS, WEIGHTS_METADATA_KEY, graph_file, graph_names
@@ -30,10 +30,10 @@ def tiny_int8(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 
 def _transfer(folder: Path, precision: str) -> np.ndarray:
-    session = StyleTransferSession(folder, backend_name="onnx", precision=precision)
+    session = StyleTransferSession(folder, backend="onnx", precision=precision)
     assert session.backend.precision == precision
     session.prepare(demo_walk(duration_s=3.0), demo_walk(duration_s=2.0)[::-1].copy())
-    return session.run(2.5, seed=5, steps=10).joints
+    return session.run(seed=5, steps=10).joints
 
 
 def test_export_writes_an_int8_graph_of_each_sampling_graph(tiny_int8: Path) -> None:
@@ -67,6 +67,7 @@ def test_int8_needs_the_onnx_backend_and_its_graphs(tiny_int8: Path, tmp_path: P
     shutil.copytree(tiny_int8, folder)
     for graph in SAMPLING_GRAPHS:
         (folder / graph_file(graph, "int8")).unlink()
+    write_manifest(folder)  # exported without int8 graphs
     assert load_backend(folder, backend="onnx").precision == "float32"
     with pytest.raises(BackendError, match="no int8 graphs"):
         load_backend(folder, precision="int8")

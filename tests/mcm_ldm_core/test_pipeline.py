@@ -32,6 +32,7 @@ from mcm_ldm_core.pipeline import (
     blend_windows,
     gaussian_smooth,
     transfer,
+    transfer_pairs,
     window_starts,
 )
 from retarget import quaternion as quat
@@ -96,9 +97,15 @@ class FakeBackend:
         self.calls["encode_trajectory"] += 1
         return trajectory.reshape(len(trajectory), -1).astype(np.float32)
 
-    def predict_noise(self, z_t, t, z_content, style, trajectory_emb):
+    def predict_noise(self, z_t, t, z_content, style, trajectory_emb, guidance=None, *, shared_halves=False):
+        assert guidance is None  # this fake is not a guidance-distilled model
         self.calls["predict_noise"] += 1
         self.batch_sizes.append(len(z_t))
+        if shared_halves:  # the caller's promise: the two CFG halves share content, step and trajectory
+            self.calls["shared_halves"] += 1
+            half = len(z_t) // 2
+            for both in (z_content, t, trajectory_emb):
+                np.testing.assert_array_equal(both[:half], both[half:])
         target = z_content.astype(np.float64).copy()
         target[..., 0:3] = trajectory_emb.reshape(len(z_t), -1, 3)
         target += (style @ self.style_shift)[:, None]
@@ -167,7 +174,7 @@ def test_placement_inverts_canonicalisation() -> None:
 def test_shapes_units_and_the_content_path(fake) -> None:
     model, backend = fake
     content = demo_walk()
-    result = transfer(content, demo_walk(3.0), steps=4, model=model, backend=backend)
+    result = transfer(content, demo_walk(3.0), steps=4, model=model, runtime=backend)
     assert result.features.shape == (79, 263) and result.features.dtype == np.float32
     assert result.joints.shape == (80, 22, 3) and result.joints.dtype == np.float32
     assert result.contacts.shape == (80, 4) and result.contacts.dtype == bool
@@ -181,7 +188,7 @@ def test_shapes_units_and_the_content_path(fake) -> None:
 def test_features_in_features_out(fake) -> None:
     model, backend = fake
     feats = features_from_joints(demo_walk())
-    result = transfer(feats, feats, steps=3, model=model, backend=backend, foot_lock=False)
+    result = transfer(feats, feats, steps=3, model=model, runtime=backend, foot_lock=False)
     assert result.features.shape == feats.shape and result.joints.shape == (80, 22, 3)
     np.testing.assert_allclose(result.features[:, :3], feats[:, :3], atol=1e-5)  # trajectory kept
 
@@ -197,10 +204,11 @@ def test_guidance_one_uses_only_the_conditional_prediction(fake) -> None:
     backend.batch_sizes.clear()
     session.run(guidance=2.5, steps=steps)
     assert backend.batch_sizes == [2 * windows] * steps  # all windows and both CFG halves in one call
+    assert backend.calls["shared_halves"] == steps  # and the pipeline says so (the backend need not guess)
 
     class NullStyleIsPoison(FakeBackend):
-        def predict_noise(self, z_t, t, z_content, style, trajectory_emb):
-            eps = super().predict_noise(z_t, t, z_content, style, trajectory_emb)
+        def predict_noise(self, z_t, t, z_content, style, trajectory_emb, guidance=None, *, shared_halves=False):
+            eps = super().predict_noise(z_t, t, z_content, style, trajectory_emb, shared_halves=shared_halves)
             eps[np.all(style == 0, axis=-1)] = np.nan
             return eps
 
@@ -239,7 +247,7 @@ def test_rerunning_skips_the_encoders(fake) -> None:
 def test_a_minute_of_content_has_no_seams(fake) -> None:
     model, backend = fake
     content = demo_walk(60.0)
-    result = transfer(content, "elderly", steps=4, model=model, backend=backend)
+    result = transfer(content, "elderly", steps=4, model=model, runtime=backend)
     assert result.joints.shape == content.shape
     assert len(window_starts(len(content) - 1, FAKE_WINDOW)) > 40
     assert max_jump(result.joints) <= max_jump(content) + 1e-3
@@ -250,10 +258,10 @@ def test_a_minute_of_content_has_no_seams(fake) -> None:
 def test_short_content_is_padded_and_cropped_and_too_short_is_refused(fake) -> None:
     model, backend = fake
     short = demo_walk(0.8)  # 16 frames < one window of 32 rows
-    result = transfer(short, "proud", steps=2, model=model, backend=backend)
+    result = transfer(short, "proud", steps=2, model=model, runtime=backend)
     assert result.joints.shape == (16, 22, 3)
     with pytest.raises(ValueError, match=f"minimum is {MIN_CONTENT_FRAMES} frames"):
-        transfer(demo_walk()[: MIN_CONTENT_FRAMES - 1], "proud", steps=2, model=model, backend=backend)
+        transfer(demo_walk()[: MIN_CONTENT_FRAMES - 1], "proud", steps=2, model=model, runtime=backend)
 
 
 def test_style_presets_mixing_and_embeddings(fake) -> None:
@@ -272,8 +280,8 @@ def test_style_presets_mixing_and_embeddings(fake) -> None:
         session.style_embedding("sleepy")
     with pytest.raises(ValueError, match="2 style weights given for 3 styles"):
         session.style_embedding(["elderly", "proud", "elderly"], [0.5, 0.5])
-    a = transfer(demo_walk(), ["elderly", "proud"], style_weights=[0.7, 0.3], steps=2, model=model, backend=backend)
-    b = transfer(demo_walk(), mixed, steps=2, model=model, backend=backend)
+    a = transfer(demo_walk(), ["elderly", "proud"], style_weights=[0.7, 0.3], steps=2, model=model, runtime=backend)
+    b = transfer(demo_walk(), mixed, steps=2, model=model, runtime=backend)
     np.testing.assert_allclose(a.features, b.features, atol=1e-5)
 
 
@@ -428,3 +436,30 @@ def test_shipped_model_minute_of_walking_has_no_jumps(style: str) -> None:
     assert result.joints.shape == content.shape
     np.testing.assert_allclose(result.joints[:, 0, [0, 2]], content[:, 0, [0, 2]], atol=5e-3)
     assert max_jump(result.joints) <= REAL_WALK_MAX_JUMP_M
+
+
+@pytest.mark.parametrize("strength", [1.0, 0.6])
+def test_pairs_in_one_batch_are_the_single_transfers(fake, strength: float) -> None:
+    model, backend = fake
+    pairs = [(demo_walk(), "elderly"), (demo_walk(6.0), demo_walk(2.0)), (demo_walk(3.0), "proud")]
+    batched = transfer_pairs(model, backend, pairs, seed=3, steps=4, strength=strength)
+    windows = sum(len(window_starts(len(c) - 1, FAKE_WINDOW)) for c, _ in pairs)
+    assert backend.batch_sizes[-1] == 2 * windows  # every window of every pair (and both CFG halves) in one call
+    for k, ((content, style), result) in enumerate(zip(pairs, batched)):
+        single = transfer(content, style, model=model, runtime=FakeBackend(model), seed=3 + k, steps=4,
+                          strength=strength)  # fmt: skip
+        np.testing.assert_allclose(result.joints, single.joints, atol=1e-5)
+
+
+def test_a_strength_below_one_runs_fewer_steps_from_the_contents_own_latent(fake) -> None:
+    model, backend = fake
+    session = StyleTransferSession(model, backend)
+    session.prepare(demo_walk(), "proud")
+    assert backend.calls["encode_motion"] == 1
+    session.run(strength=1.0, steps=10)
+    assert backend.calls["encode_motion"] == 1  # strength 1 needs no latent of the content's own
+    calls = backend.calls["predict_noise"]
+    session.run(strength=0.3, steps=10)
+    session.run(strength=0.5, steps=10)
+    assert backend.calls["predict_noise"] - calls == 3 + 5  # round(S x 10) steps each
+    assert backend.calls["encode_motion"] == 2  # its full windows encoded once, then cached

@@ -17,7 +17,7 @@ from safetensors.torch import load_file
 
 from mcm_ldm_core.cli import CommandError
 from mcm_ldm_core.config import CONFIG_DIR, load_config
-from mcm_ldm_core.data import FORMAT_VERSION, ClipRecord, Dataset, DatasetError, build_dataset
+from mcm_ldm_core.data import DEFAULT_SKELETON, FORMAT_VERSION, ClipRecord, Dataset, DatasetError, build_dataset
 from mcm_ldm_core.diffusion import add_noise as add_noise_numpy
 from mcm_ldm_core.diffusion import scaled_linear_alphas_cumprod
 from mcm_ldm_core.motion import FEATURE_DIM, Normalizer, features_from_joints
@@ -86,7 +86,8 @@ def write_synthetic_dataset(root: Path) -> Path:
     np.save(root / "features.npy", np.concatenate(feature_rows))
     train_rows = [f for f, r in zip(feature_rows, records) if r.split == "train"]
     Normalizer.fit(np.concatenate(train_rows)).save(root / "stats.npz")
-    index = {"version": FORMAT_VERSION, "source": "synthetic", "clips": [asdict(r) for r in records], "skipped": []}
+    index = {"version": FORMAT_VERSION, "source": "synthetic", "skeleton": DEFAULT_SKELETON,
+             "clips": [asdict(r) for r in records], "skipped": []}
     (root / "index.json").write_text(json.dumps(index))
     return root
 

@@ -160,3 +160,45 @@ def test_demo_without_a_model_fails_cleanly(tmp_path: Path, capsys: pytest.Captu
     message = error_of(capsys, ["demo", "--out", str(tmp_path / "demo"), "--model", str(tmp_path / "none")])
     assert "no such model folder" in message
     assert not (tmp_path / "demo").exists()
+
+
+def test_an_output_equal_to_an_input_is_refused_unless_overwrite(tiny_model: Path, walk_npy: Path, capsys) -> None:
+    before = walk_npy.read_bytes()
+    code = main(transfer_args(tiny_model, walk_npy, walk_npy, "--style-preset", "elderly"))
+    assert code == EXIT_USER_ERROR
+    assert "is the input" in capsys.readouterr().err and walk_npy.read_bytes() == before
+    assert main(transfer_args(tiny_model, walk_npy, walk_npy, "--style-preset", "elderly", "--overwrite")) == 0
+    assert walk_npy.read_bytes() != before and np.load(walk_npy).shape[1:] == (22, 3)
+
+
+def test_progress_is_one_line_per_stage_off_a_terminal_and_quiet_silences_it(tiny_model: Path, walk_npy: Path,
+                                                                           tmp_path: Path, capsys) -> None:  # fmt: skip
+    assert main(transfer_args(tiny_model, walk_npy, tmp_path / "a.npy", "--style-preset", "elderly")) == 0
+    err = capsys.readouterr().err
+    assert "\r" not in err and err.count("denoising steps done") == 1  # pytest's stderr is not a terminal
+    assert main(transfer_args(tiny_model, walk_npy, tmp_path / "b.npy", "--style-preset", "elderly", "--quiet")) == 0
+    assert capsys.readouterr().err == ""
+
+
+def test_the_strength_changes_the_result_and_refuses_bad_values(tiny_model: Path, walk_npy: Path, tmp_path: Path,
+                                                               capsys) -> None:  # fmt: skip
+    outputs = {}
+    for strength in ("1", "0.5"):
+        out = tmp_path / f"s{strength}.npy"
+        assert main(transfer_args(tiny_model, walk_npy, out, "--style-preset", "elderly", "--strength", strength)) == 0
+        outputs[strength] = np.load(out)
+    assert not np.allclose(outputs["1"], outputs["0.5"])
+    capsys.readouterr()
+    bad = tmp_path / "bad.npy"
+    assert main(transfer_args(tiny_model, walk_npy, bad, "--style-preset", "elderly", "--strength", "0")) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--strength must be above 0" in err[0] and not bad.exists()
+
+
+def test_timings_name_the_benchs_stages(tiny_model: Path, walk_npy: Path, tmp_path: Path, capsys) -> None:
+    from mcm_ldm_core.bench_command import STAGES
+
+    assert main(transfer_args(tiny_model, walk_npy, tmp_path / "t.bvh", "--style-preset", "elderly", "--timings")) == 0
+    line = next(x for x in capsys.readouterr().err.splitlines() if x.startswith("timings (ms): "))
+    names = [part.split()[0] for part in line.removeprefix("timings (ms): ").split(", ")]
+    assert names == [*STAGES, "e2e"]

@@ -306,6 +306,35 @@ def test_blender_frames_zero_is_a_skeleton_only_file() -> None:
     assert back.num_frames == 0
 
 
+@pytest.mark.parametrize(
+    ("tail", "line", "message"),
+    [
+        ("MOTION\nFrames: 0\nFrame Time: 0.04\n", 31, "'Frames: 0': no motion (a skeleton-only file)"),
+        ("MOTION\r\nFrames: 0\r\nFrame Time: 0.04", 31, "'Frames: 0': no motion"),
+        ("MOTION\nFrames: 0\nFrame Time: 0.04\n0 0 0 0 0 0 0 0 0 0 0 0 0 0 0\n", 31, "'Frames: 0'"),
+        ("", 29, "expected 'MOTION' (a hierarchy without motion)"),
+        ("MOTION\n", 30, "expected 'Frames: <count>'"),
+        ("MOTION\nFrames: 0\n", 31, "'Frames: 0'"),
+    ],
+)
+def test_min_frames_refuses_skeleton_only_files(tmp_path: Path, tail: str, line: int, message: str) -> None:
+    """Readers that need motion pass ``min_frames=1``: a skeleton-only file is then a one-line BVHError."""
+    text = SIMPLE.split("MOTION")[0] + tail
+    path = tmp_path / "skeleton.bvh"
+    path.write_text(text)
+    with pytest.raises(BVHError) as info:
+        read_bvh(path, min_frames=1)
+    assert str(info.value).startswith(f"{path}:{line}: "), str(info.value)
+    assert message in str(info.value) and len(str(info.value).splitlines()) == 1
+
+
+def test_min_frames_counts_the_announced_frames() -> None:
+    assert parse_bvh(SIMPLE, min_frames=2).num_frames == 2
+    with pytest.raises(BVHError, match=r"^<string>:31: 'Frames: 2': at least 3 are needed$"):
+        parse_bvh(SIMPLE, min_frames=3)
+    assert parse_bvh(SIMPLE.split("MOTION")[0] + "MOTION\nFrames: 0\nFrame Time: 0.04\n").num_frames == 0  # default
+
+
 def test_missing_channels_line_means_zero_channels() -> None:
     clip = parse_bvh(
         SIMPLE.replace("\t\tCHANNELS 3 Zrotation Xrotation Yrotation\n", "")

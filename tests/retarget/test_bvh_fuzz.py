@@ -1,5 +1,8 @@
 """Fuzz tests for retarget.bvh.parse_bvh: for mutated real (or synthetic) files and random bytes it must either
-return a valid clip or raise BVHError -- never another exception, never hang.
+return a valid clip or raise BVHError -- never another exception, never hang. The same for the motion reader
+``mcm_ldm_core.motion_io.load_motion`` on ``.npy`` files (every dtype, shape and value kind, mutated, truncated,
+pickles, random headers) and on BVH files (mutated, skeleton-only): a valid motion or a one-line
+``MotionFileError`` that names the file.
 
 Example counts: ``MCM_LDM_FUZZ_EXAMPLES`` (default 300 per test) for the default run; the ``slow`` test runs
 ``MCM_LDM_FUZZ_SLOW_EXAMPLES`` (default 10,000) examples of each strategy (``python -m pytest -m slow ...``).
@@ -7,7 +10,9 @@ Example counts: ``MCM_LDM_FUZZ_EXAMPLES`` (default 300 per test) for the default
 
 from __future__ import annotations
 
+import io
 import os
+import pickle
 import tempfile
 import time
 from pathlib import Path
@@ -17,6 +22,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+from mcm_ldm_core.motion_io import MAX_ABS_M, LoadedMotion, MotionFileError, load_motion
 from retarget import bvh
 from retarget.bvh import BVHClip, BVHError, format_bvh, parse_bvh
 
@@ -144,6 +150,10 @@ def check_parse(data: bytes | str) -> None:
     else:
         ok = True
         validate_clip(clip)
+        if clip.num_frames == 0:  # a skeleton-only file: refused by readers that need motion, at a line inside
+            with pytest.raises(BVHError) as info:
+                parse_bvh(data, source=SOURCE, min_frames=1)
+            assert str(info.value).startswith(f"{SOURCE}:{info.value.line}: "), str(info.value)
     elapsed = time.perf_counter() - t0
     assert elapsed < MAX_SECONDS_PER_EXAMPLE, f"parse took {elapsed:.1f} s ({'ok' if ok else 'error'})"
 
@@ -188,6 +198,122 @@ random_bytes = st.one_of(
 )
 
 
+# ----------------------------------------------------------------------------------------------------------------
+# load_motion: .npy and BVH motion files
+
+NPY_DTYPES = ["<f4", ">f8", "<f2", "<i4", "|u1", ">i8", "|b1", "<c8", "<U3", "|S2", "|O", "<M8[s]", "<m8[s]",
+              "<f4,<f4", "(3,)<f4", "|V4"]  # fmt: skip
+NPY_SHAPES = [(), (0,), (5,), (0, 22, 3), (1, 22, 3), (12, 22, 3), (12, 21, 3), (12, 22, 3, 1), (0, 263),
+              (1, 263), (12, 263), (12, 262), (12, 66), (3, 0)]  # fmt: skip
+NPY_FILLS = ["normal", "zeros", "nan", "inf", "huge", "float32_overflow", "big_ints"]
+NPY_NAMES = ["fuzz.npy", "fuzz_263.npy", "FUZZ.NPY"]
+
+
+def npy_bytes(dtype: str, shape: tuple[int, ...], fill: str, seed: int) -> bytes:
+    """The bytes ``np.save`` writes for an array of that dtype, shape and kind of values (pickles for objects)."""
+    rng = np.random.default_rng(seed)
+    values = np.array(rng.normal(size=shape) * 0.5)  # 0-d for shape ()
+    if fill == "zeros":
+        values[...] = 0
+    elif values.size and fill in ("nan", "inf", "huge", "float32_overflow", "big_ints"):
+        special = {"nan": np.nan, "inf": -np.inf, "huge": 1e300, "float32_overflow": 3.5e38, "big_ints": 2**40}[fill]
+        values.reshape(-1)[int(rng.integers(values.size))] = special
+    dt = np.dtype(dtype)
+    buffer = io.BytesIO()
+    with np.errstate(all="ignore"):
+        if dt.kind == "O":
+            array = np.empty(shape, dtype=object)
+            array.reshape(-1)[:] = [float(v) for v in values.reshape(-1)]
+        elif dt.kind in "USV" or dt.names is not None or dt.subdtype is not None:
+            array = np.zeros(shape, dtype=dt)
+        elif dt.kind in "Mm":
+            array = np.zeros(shape, dtype=dt)
+        else:
+            array = values.astype(dt)
+    np.save(buffer, array, allow_pickle=True)
+    return buffer.getvalue()
+
+
+npy_array = st.tuples(
+    st.sampled_from(NPY_DTYPES),
+    st.sampled_from(NPY_SHAPES),
+    st.sampled_from(NPY_FILLS),
+    st.integers(0, 2**16),
+).map(lambda a: npy_bytes(*a))
+npy_files = st.tuples(
+    st.sampled_from(NPY_NAMES),
+    st.one_of(
+        npy_array,
+        st.tuples(npy_array, st.lists(mutation, min_size=1, max_size=4)).map(lambda c: mutate(c[0], c[1])),
+        st.binary(max_size=512).map(lambda b: b"\x93NUMPY\x01\x00" + b),  # random headers
+        st.tuples(st.integers(0, 255), st.text(max_size=200)).map(
+            lambda c: b"\x93NUMPY\x01\x00" + bytes([c[0], 0]) + c[1].encode("utf-8", "replace")
+        ),
+        st.sampled_from([{"a": 1}, [1.0, 2.0], np.zeros((4, 22, 3))]).map(pickle.dumps),  # pickles
+        st.binary(max_size=256),
+    ),
+)
+
+# BVH inputs of load_motion: mutated seed files, and the skeleton-only variants of each (no MOTION, Frames: 0)
+BVH_MOTION_BASES = [b for b in BASES if len(b) < 20_000] + [
+    BASES[-1].split(b"MOTION")[0],
+    BASES[-1].split(b"MOTION")[0] + b"MOTION\nFrames: 0\nFrame Time: 0.0333333\n",
+    BASES[-1].split(b"MOTION")[0] + b"MOTION\n",
+]
+bvh_motion_files = st.tuples(
+    st.sampled_from(["fuzz.bvh", "fuzz.bvh.gz"]),
+    st.tuples(st.integers(0, len(BVH_MOTION_BASES) - 1), st.lists(mutation, min_size=0, max_size=4)).map(
+        lambda c: mutate(BVH_MOTION_BASES[c[0]], c[1])
+    ),
+)
+_MOTION_DIR = Path(tempfile.mkdtemp(prefix="mcm_ldm_fuzz_motion_"))
+
+
+def check_load_motion(case: tuple[str, bytes]) -> None:
+    """The property: a valid motion (T >= 1 frames of finite SMPL-22 joints) or a one-line MotionFileError."""
+    name, data = case
+    path = _MOTION_DIR / name
+    path.write_bytes(data)
+    t0 = time.perf_counter()
+    try:
+        motion = load_motion(path)
+    except MotionFileError as err:
+        message = str(err)
+        assert message.startswith(f"{path}:"), message
+        assert len(message.splitlines()) == 1 and "Traceback" not in message, message
+        ok = False
+    else:
+        ok = True
+        assert isinstance(motion, LoadedMotion)
+        joints = motion.joints_m
+        assert joints.dtype == np.float32 and joints.ndim == 3 and joints.shape[1:] == (22, 3)
+        assert len(joints) >= 1 and np.isfinite(joints).all() and np.abs(joints).max() <= MAX_ABS_M
+        if motion.contacts is not None:
+            assert motion.contacts.shape == (len(joints), 4)
+    elapsed = time.perf_counter() - t0
+    assert elapsed < MAX_SECONDS_PER_EXAMPLE, f"load_motion took {elapsed:.1f} s ({'ok' if ok else 'error'})"
+
+
+def test_skeleton_only_bvh_bases_are_refused() -> None:
+    for data in BVH_MOTION_BASES[-3:]:
+        with pytest.raises(MotionFileError, match="fuzz.bvh:"):
+            path = _MOTION_DIR / "fuzz.bvh"
+            path.write_bytes(data)
+            load_motion(path)
+
+
+@_settings(FAST_EXAMPLES)
+@given(npy_files)
+def test_fuzz_npy_motion_files(case: tuple[str, bytes]) -> None:
+    check_load_motion(case)
+
+
+@_settings(max(FAST_EXAMPLES // 3, 20))
+@given(bvh_motion_files)
+def test_fuzz_bvh_motion_files(case: tuple[str, bytes]) -> None:
+    check_load_motion(case)
+
+
 @_settings(FAST_EXAMPLES)
 @given(mutated)
 def test_fuzz_mutated_files(case: tuple[int, list]) -> None:
@@ -208,8 +334,10 @@ def test_seed_files_parse() -> None:
 
 @pytest.mark.slow
 def test_fuzz_slow() -> None:
-    """>= 10,000 examples of each strategy; run with ``-m slow``."""
+    """>= 10,000 examples of each strategy (BVH parsing, .npy and BVH motion files); run with ``-m slow``."""
     t0 = time.perf_counter()
     _settings(SLOW_EXAMPLES)(given(mutated)(lambda case: check_parse(mutate(BASES[case[0]], case[1]))))()
     _settings(SLOW_EXAMPLES)(given(random_bytes)(check_parse))()
-    print(f"\nslow fuzz: 2 x {SLOW_EXAMPLES} examples in {time.perf_counter() - t0:.1f} s")
+    _settings(SLOW_EXAMPLES)(given(npy_files)(check_load_motion))()
+    _settings(SLOW_EXAMPLES)(given(bvh_motion_files)(check_load_motion))()
+    print(f"\nslow fuzz: 4 x {SLOW_EXAMPLES} examples in {time.perf_counter() - t0:.1f} s")

@@ -1,0 +1,321 @@
+"""SMPL-22's canonical rest skeleton, and a rig's reference (rest) pose measured against it.
+
+The canonical rest pose is a T-pose on the uniform skeleton (``smpl22.BONE_LENGTHS_M``): Y up, facing +Z, left
+= +X, root at the origin. The torso and rigid-ish bones (hips, spine, neck, collars, collar->shoulder, head) point
+the way HumanML3D's SMPL joints point on average, in each frame's heading frame (sample 012314); legs hang
+straight down, arms stretch sideways, and the feet point as a planted foot of that sample does.
+`derive_canonical_directions` re-derives the constants from the sample (tests do; the sample is not shipped).
+
+A rig's *reference pose* is the pose whose segment rotations count as zero: its rest pose (or a chosen frame).
+Rest poses with arms down, A-poses or bent legs are turned into a T-pose limb by limb
+(`POSE_CORRECTION_MIN_DEGREES`); smaller deviations are the rig's joint-placement conventions and stay.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from . import quaternion, smpl22
+from .retarget import Rig, _mapped_indices, _smpl_joints_on_rig, _spans_plane, _wahba
+from .mapping import JointMap
+
+# Unit rest direction of each SMPL-22 bone (row j: parent -> j) of the canonical T-pose, from
+# `derive_canonical_directions` on shared/reference/humanml3d/012314_joints.npy (rounded to 6 decimals).
+CANONICAL_DIRECTIONS = np.array(
+    [
+        [0.0, 0.0, 0.0],  # pelvis
+        [0.564275, -0.821904, -0.077895],  # left_hip
+        [-0.564275, -0.821904, -0.077895],  # right_hip
+        [0.0, 0.981792, -0.189957],  # spine1
+        [0.0, -1.0, 0.0],  # left_knee
+        [0.0, -1.0, 0.0],  # right_knee
+        [0.0, 0.85107, 0.525053],  # spine2
+        [0.0, -1.0, 0.0],  # left_ankle
+        [0.0, -1.0, 0.0],  # right_ankle
+        [0.0, 0.510864, 0.859662],  # spine3
+        [0.473546, -0.361248, 0.803277],  # left_foot
+        [-0.473546, -0.361248, 0.803277],  # right_foot
+        [0.0, 0.948315, 0.317331],  # neck
+        [0.536478, 0.828144, 0.162386],  # left_collar
+        [-0.536478, 0.828144, 0.162386],  # right_collar
+        [0.0, 0.567453, 0.823406],  # head
+        [0.977514, -0.06754, 0.199762],  # left_shoulder
+        [-0.977514, -0.06754, 0.199762],  # right_shoulder
+        [1.0, 0.0, 0.0],  # left_elbow
+        [-1.0, 0.0, 0.0],  # right_elbow
+        [1.0, 0.0, 0.0],  # left_wrist
+        [-1.0, 0.0, 0.0],  # right_wrist
+    ]
+)
+CANONICAL_DIRECTIONS[1:] /= np.linalg.norm(CANONICAL_DIRECTIONS[1:], axis=-1, keepdims=True)  # exactly unit
+CANONICAL_OFFSETS_M = CANONICAL_DIRECTIONS * smpl22.BONE_LENGTHS_M[:, None]
+CANONICAL_REST_M = smpl22.rest_pose_m(CANONICAL_OFFSETS_M)  # (22, 3) joint positions, root at the origin
+
+# Bones measured on the reference sample (the rest are set: legs straight down, arms along +-X).
+MEASURED_BONES = (1, 2, 3, 6, 9, 12, 13, 14, 15, 16, 17)
+FOOT_BONES = (10, 11)
+LEFT_RIGHT_PAIRS = ((1, 2), (4, 5), (7, 8), (10, 11), (13, 14), (16, 17), (18, 19), (20, 21))
+MIDLINE_BONES = (3, 6, 9, 12, 15)
+FOOT_PLANTED_SPEED_M_S = 0.2  # a foot is planted while its ankle and toe move slower than this
+REFERENCE_FPS = 20.0
+
+# Limb bones (child joints: thighs, shins, upper arms, forearms) turned onto the canonical T-pose when the rig's
+# reference pose deviates by more than this: A-poses, arms down, bent or spread legs. Less is a convention.
+CORRECTED_BONES = (4, 5, 7, 8, 18, 19, 20, 21)  # in root-outward order
+POSE_CORRECTION_MIN_DEGREES = 15.0
+# Any segment (torso clusters, collars, feet, head too) further than this from the canonical rest is turned onto
+# it first: rests that are no pose at all (BVH rests of rigs whose bones lie along their local axes: Bandai, CC).
+GROSS_CORRECTION_MIN_DEGREES = 45.0
+A_POSE_MIN_DEGREES = 15.0  # arms further below horizontal than this: an A-pose (or arms down)
+
+CHILDREN: tuple[tuple[int, ...], ...] = tuple(
+    tuple(b for b in range(smpl22.NUM_JOINTS) if smpl22.PARENTS[b] == a) for a in range(smpl22.NUM_JOINTS)
+)
+_EPS = 1e-9
+
+
+def _heading_aligned_bones(joints: np.ndarray) -> np.ndarray:
+    """Bone vectors (T, 22, 3) (row 0 zero) of joints (T, 22, 3), each frame turned about Y to face +Z
+    (HumanML3D's heading: the across vector of hips plus shoulders)."""
+    r_hip, l_hip, r_sdr, l_sdr = smpl22.FACE_JOINTS
+    across = (joints[:, r_hip] - joints[:, l_hip]) + (joints[:, r_sdr] - joints[:, l_sdr])
+    forward = np.cross(np.array([0.0, 1.0, 0.0]), across)
+    yaw = np.arctan2(forward[:, 0], forward[:, 2])  # heading angle about +Y, 0 when facing +Z
+    turn = quaternion.from_axis_angle(np.array([0.0, 1.0, 0.0]), -yaw)  # (T, 4)
+    bones = np.zeros_like(joints)
+    bones[:, 1:] = joints[:, 1:] - joints[:, list(smpl22.PARENTS[1:])]
+    return quaternion.qrot(turn[:, None], bones)
+
+
+def _unit(v: np.ndarray) -> np.ndarray:
+    return v / np.maximum(np.linalg.norm(v, axis=-1, keepdims=True), _EPS)
+
+
+def derive_canonical_directions(
+    joints_m: np.ndarray, fps: float = REFERENCE_FPS, planted_speed_m_s: float = FOOT_PLANTED_SPEED_M_S
+) -> np.ndarray:
+    """The canonical unit bone directions (22, 3) from SMPL-22 joints (T, 22, 3) of a reference motion.
+
+    Measured bones take their mean heading-frame direction, feet the mean over frames where that foot is planted;
+    left/right pairs are mirrored onto each other (mean of left and mirrored right) and midline bones get X = 0, so
+    the skeleton is symmetric. Legs point -Y, arms +-X.
+    """
+    joints_m = np.asarray(joints_m, dtype=np.float64)
+    units = _unit(_heading_aligned_bones(joints_m))
+    directions = np.zeros((smpl22.NUM_JOINTS, 3))
+    for b in MEASURED_BONES:
+        directions[b] = units[:, b].mean(axis=0)
+    for foot, ankle in zip(FOOT_BONES, (7, 8)):
+        speed = np.linalg.norm(np.diff(joints_m[:, [ankle, foot]], axis=0), axis=-1).max(axis=-1) * fps
+        planted = np.flatnonzero(speed < planted_speed_m_s) + 1
+        if len(planted) == 0:
+            raise ValueError(f"no frame with the {smpl22.JOINT_NAMES[foot]} planted")
+        directions[foot] = units[planted, foot].mean(axis=0)
+    directions[[4, 5, 7, 8]] = [0.0, -1.0, 0.0]
+    directions[[18, 20]] = [1.0, 0.0, 0.0]
+    directions[[19, 21]] = [-1.0, 0.0, 0.0]
+    mirror = np.array([-1.0, 1.0, 1.0])
+    for left, right in LEFT_RIGHT_PAIRS:
+        mean = 0.5 * (directions[left] + directions[right] * mirror)
+        directions[left], directions[right] = mean, mean * mirror
+    directions[list(MIDLINE_BONES), 0] = 0.0
+    directions[1:] = _unit(directions[1:])
+    return directions
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# Segment rotations and canonical forward kinematics
+# ---------------------------------------------------------------------------------------------------------------
+
+
+def segment_rotations(joints: np.ndarray, reference_joints: np.ndarray, base: np.ndarray | None) -> np.ndarray:
+    """Rotations (T, 22, 4) of each SMPL segment (a joint and its child bones) from ``reference_joints`` (22, 3) to
+    ``joints`` (T, 22, 3).
+
+    Several children (pelvis, spine3): the length-weighted least-squares rotation of the child vectors (Wahba);
+    zero-length vectors weigh nothing. One child (or a cluster that does not span a plane): ``base`` (T, 22, 4)
+    turned by the shortest arc so the bone points exactly where it does; ``base=None`` takes the parent segment's
+    rotation (inherited, i.e. minimal, twist). Leaves take their parent's rotation (it moves nothing).
+    """
+    joints = np.asarray(joints, dtype=np.float64)
+    frames = len(joints)
+    rotations = quaternion.identity((frames, smpl22.NUM_JOINTS))
+    for level in smpl22._DEPTH_LEVELS:
+        for a in (int(j) for j in level):
+            parent = smpl22.PARENTS[a]
+            inherited = rotations[:, parent] if parent >= 0 else quaternion.identity((frames,))
+            start = base[:, a] if base is not None else inherited
+            children = list(CHILDREN[a])
+            if not children:
+                rotations[:, a] = inherited
+                continue
+            ref = reference_joints[children] - reference_joints[a]  # (K, 3)
+            now = joints[:, children] - joints[:, a : a + 1]  # (T, K, 3)
+            lengths = np.linalg.norm(ref, axis=-1)
+            valid = lengths > _EPS
+            if valid.sum() >= 2 and _spans_plane(ref[valid]):
+                rotations[:, a] = _wahba(np.broadcast_to(ref[valid], now[:, valid].shape), now[:, valid])
+            elif valid.any():
+                k = int(np.argmax(lengths))
+                turn = quaternion.qbetween(quaternion.qrot(start, ref[k]), now[:, k])
+                rotations[:, a] = quaternion.qmul(turn, start)
+            else:
+                rotations[:, a] = start
+    return quaternion.normalize(rotations)
+
+
+def canonical_fk(root_m: np.ndarray, rotations: np.ndarray) -> np.ndarray:
+    """Joints (T, 22, 3) of the canonical skeleton with segment rotations (T, 22, 4), root at ``root_m`` (T, 3)."""
+    out = np.zeros(rotations.shape[:-2] + (smpl22.NUM_JOINTS, 3))
+    out[..., 0, :] = root_m
+    parents = np.asarray(smpl22.PARENTS)
+    for level in smpl22._DEPTH_LEVELS[1:]:
+        a = parents[level]
+        out[..., level, :] = out[..., a, :] + quaternion.qrot(rotations[..., a, :], CANONICAL_OFFSETS_M[level])
+    return out
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# A rig's reference pose
+# ---------------------------------------------------------------------------------------------------------------
+
+
+@dataclass
+class RigReference:
+    """A rig's reference pose in our frame: rig joint positions (J, 3) in metres, world rotations (J, 4) (joint
+    frame -> our world), the SMPL-22 joints on it (22, 3), and the corrections made (bone or segment -> degrees
+    turned)."""
+
+    positions_m: np.ndarray
+    world: np.ndarray
+    joints: np.ndarray
+    corrections: dict[str, float] = field(default_factory=dict)
+
+
+def _angle_deg(u: np.ndarray, v: np.ndarray) -> float:
+    cos = float(np.dot(_unit(u), _unit(v)))
+    return float(np.degrees(np.arccos(np.clip(cos, -1.0, 1.0))))
+
+
+def _descendants(parents: np.ndarray, joint: int) -> np.ndarray:
+    """Bool (J,): ``joint`` and every joint below it."""
+    inside = np.zeros(len(parents), dtype=bool)
+    inside[joint] = True
+    for j in range(joint + 1, len(parents)):
+        inside[j] = parents[j] >= 0 and inside[parents[j]]
+    return inside
+
+
+def rig_reference(
+    rig: Rig,
+    indices: np.ndarray,
+    positions: np.ndarray | None = None,
+    rotations: np.ndarray | None = None,
+    *,
+    correct: bool = True,
+) -> RigReference:
+    """The reference pose from the rig's rest, or from one frame's world ``positions`` (J, 3) and ``rotations``
+    (J, 4) (rig units and frame; rotations may be None), limbs turned onto the canonical T-pose where they
+    deviate by more than `POSE_CORRECTION_MIN_DEGREES` (root outwards, each turning its rig subtree)."""
+    if positions is None:
+        positions, rotations = rig.forward_kinematics(rig.rest_rotations[None], rig.rest_offsets[None])
+        positions, rotations = positions[0], rotations[0]
+    positions_m = rig.to_yup_m(np.asarray(positions, dtype=np.float64))
+    if rotations is None:
+        world = quaternion.identity((rig.num_joints,))
+    else:
+        world = quaternion.qmul(rig.rig_to_yup, quaternion.normalize(rotations))
+    joints = _smpl_joints_on_rig(positions_m[None], indices)[0][0]
+    corrections: dict[str, float] = {}
+
+    def turn_subtree(rig_joint: int, turn: np.ndarray, pivot: np.ndarray | None = None) -> None:
+        nonlocal positions_m, world, joints
+        inside = _descendants(rig.parents, rig_joint)
+        pivot = positions_m[rig_joint] if pivot is None else pivot
+        positions_m = positions_m.copy()
+        positions_m[inside] = pivot + quaternion.qrot(turn, positions_m[inside] - pivot)
+        world = world.copy()
+        world[inside] = quaternion.qmul(turn, world[inside])
+        joints = _smpl_joints_on_rig(positions_m[None], indices)[0][0]
+
+    if correct:
+        # Root outwards (a turn moves everything below it, so a segment is judged after its ancestors): limbs
+        # past the pose threshold, every other segment past the gross one (a rest with bones along their local
+        # axes is no pose at all).
+        limbs = {smpl22.PARENTS[b]: b for b in CORRECTED_BONES}
+        passes = [(a, POSE_CORRECTION_MIN_DEGREES, limbs[a]) if a in limbs else (a, GROSS_CORRECTION_MIN_DEGREES)
+                  for level in smpl22._DEPTH_LEVELS for a in (int(j) for j in level) if CHILDREN[a]]  # fmt: skip
+        for a, threshold, *only in passes:
+            a = int(a)
+            children = only or list(CHILDREN[a])
+            if indices[a] < 0 and not all(indices[c] >= 0 for c in children):
+                continue
+            ref = joints[children] - joints[a]
+            lengths = np.linalg.norm(ref, axis=-1)
+            valid = lengths > _EPS
+            if valid.sum() >= 2 and _spans_plane(ref[valid]):
+                turn = _wahba(ref[valid][None], CANONICAL_OFFSETS_M[children][valid][None])[0]
+                angle = float(np.degrees(2.0 * np.arccos(np.clip(abs(turn[0]), 0.0, 1.0))))
+                key = f"{smpl22.JOINT_NAMES[a]} segment"
+            elif valid.any():
+                k = int(np.argmax(lengths))
+                angle = _angle_deg(ref[k], CANONICAL_DIRECTIONS[children[k]])
+                turn = quaternion.qbetween(ref[k], CANONICAL_DIRECTIONS[children[k]])
+                key = f"{smpl22.JOINT_NAMES[a]}->{smpl22.JOINT_NAMES[children[k]]}"
+            else:
+                continue
+            if angle > threshold:
+                if indices[a] >= 0:
+                    turn_subtree(int(indices[a]), turn)
+                else:  # a synthesised joint (spine3 between chest and neck): turn its children's rig subtrees
+                    pivot = joints[a].copy()
+                    for c in children:
+                        turn_subtree(int(indices[c]), turn, pivot)
+                corrections[key] = corrections.get(key, 0.0) + angle
+    return RigReference(positions_m, world, joints, corrections)
+
+
+@dataclass(frozen=True)
+class RestPoseReport:
+    """How a rig's reference pose compares with the canonical T-pose.
+
+    ``arm_drop_deg``: (left, right) upper-arm angle below horizontal (negative: above); ``leg_spread_deg``: (left,
+    right) thigh angle from straight down; ``kind``: "T-pose", "A-pose" or "other"; ``corrected``: SMPL joint
+    names of the limb bones that retargeting turns onto the T-pose, with the angle turned (degrees).
+    """
+
+    arm_drop_deg: tuple[float, float]
+    leg_spread_deg: tuple[float, float]
+    kind: str
+    corrected: dict[str, float]
+
+    def __str__(self) -> str:
+        fixed = ", ".join(f"{name} {deg:.0f} deg" for name, deg in self.corrected.items()) or "none"
+        return (
+            f"rest pose: {self.kind} (arms {self.arm_drop_deg[0]:.0f}/{self.arm_drop_deg[1]:.0f} deg below "
+            f"horizontal, legs {self.leg_spread_deg[0]:.0f}/{self.leg_spread_deg[1]:.0f} deg from vertical); "
+            f"corrected: {fixed}"
+        )
+
+
+def rest_pose_report(rig: Rig, joint_map: JointMap, positions: np.ndarray | None = None) -> RestPoseReport:
+    """Describe the rig's rest pose (or a frame's world ``positions`` (J, 3), rig units) for the UI and CLI."""
+    indices = _mapped_indices(rig, joint_map)
+    raw = rig_reference(rig, indices, positions, correct=False).joints
+    corrected = rig_reference(rig, indices, positions).corrections
+    arms, legs = [], []
+    for shoulder, elbow in ((16, 18), (17, 19)):
+        bone = _unit(raw[elbow] - raw[shoulder])
+        arms.append(float(np.degrees(np.arcsin(np.clip(-bone[1], -1.0, 1.0)))))
+    for hip, knee in ((1, 4), (2, 5)):
+        legs.append(_angle_deg(raw[knee] - raw[hip], np.array([0.0, -1.0, 0.0])))
+    mean_drop = float(np.mean(arms))
+    if max(abs(a) for a in arms) <= A_POSE_MIN_DEGREES and max(legs) <= POSE_CORRECTION_MIN_DEGREES:
+        kind = "T-pose"
+    elif A_POSE_MIN_DEGREES < mean_drop < 70.0 and max(legs) <= POSE_CORRECTION_MIN_DEGREES:
+        kind = "A-pose"
+    else:
+        kind = "other"
+    return RestPoseReport((arms[0], arms[1]), (legs[0], legs[1]), kind, corrected)

@@ -1,0 +1,312 @@
+"""Blender scenarios on real game-style rigs (the Quaternius CC0 characters, FBX), each run in its own process:
+
+    python tests/addon/rig_scenarios.py SCENARIO OUT.json [ARGS...]
+
+As in ``scenarios.py``: the repository's ``addon/`` is registered, the rig comes in through Blender's own importer,
+the add-on is driven through ``bpy.ops``, and what was read back from the evaluated scene goes to ``OUT.json``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import sys
+import traceback
+from pathlib import Path
+
+REPO_ROOT = Path(__file__).resolve().parents[2]
+LEGS = ("L", "R")
+
+
+def _import_fbx(path: str):
+    """A factory-fresh scene with the add-on enabled and one FBX character imported; its armature object."""
+    import bpy
+
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    bpy.ops.preferences.addon_enable(module="addon")
+    bpy.ops.import_scene.fbx(filepath=path)
+    (armature,) = [obj for obj in bpy.data.objects if obj.type == "ARMATURE"]
+    bpy.context.view_layer.objects.active = armature
+    return armature
+
+
+def _heads(obj, action, names: list[str]):
+    """(T, n, 3) evaluated bone heads (armature space) of ``names`` over the action, through the add-on's reader."""
+    import bpy
+
+    from addon import rig_io
+
+    rig = rig_io.armature_rig(obj, bpy.context.scene)
+    motion = rig_io.sample_action(bpy.context, obj, action, rig)
+    return motion.positions[:, [rig.bone_names.index(name) for name in names]]
+
+
+def _rig_facts(obj) -> dict:
+    """What the imported armature is: bones, parents, deformation, constraints, and where ankles and wrists are."""
+    import numpy as np
+
+    skinned = {group.name for child in obj.children if child.type == "MESH" for group in child.vertex_groups}
+    bones = {}
+    for bone in obj.data.bones:
+        pose_bone = obj.pose.bones[bone.name]
+        bones[bone.name] = {
+            "parent": bone.parent.name if bone.parent else None,
+            "deform": bone.use_deform,
+            "skinned": bone.name in skinned,
+            "constraints": [constraint.type for constraint in pose_bone.constraints],
+            "length": round(bone.length, 4),
+        }
+    heads = {bone.name: np.array(bone.head_local) for bone in obj.data.bones}
+    tails = {bone.name: np.array(bone.tail_local) for bone in obj.data.bones}
+    height = float(max(v[2] for v in tails.values()) - min(v[2] for v in heads.values()))
+    return {
+        "bones": bones,
+        "height_units": height,
+        "ankle_gap": {s: float(np.linalg.norm(heads[f"Foot.{s}"] - tails[f"LowerLeg.{s}"])) for s in LEGS},
+        "wrist_gap": {s: float(np.linalg.norm(heads[f"Palm.{s}"] - tails[f"LowerArm.{s}"])) for s in LEGS},
+        "end_bones": sorted(name for name in bones if name.endswith("_end")),
+    }
+
+
+def _add_leg_ik(obj, walk) -> dict:
+    """The legs' IK as in the characters' source file (FBX keeps only its baked result): an IK constraint on each
+    shin aiming at Foot.X, its knee turned by PoleTarget.X, the pole angle that best reproduces the baked legs."""
+    import numpy as np
+
+    names = [name for s in LEGS for name in (f"LowerLeg.{s}", f"LowerLeg.{s}_end")]  # knees and ankles
+    baked = _heads(obj, walk, names)
+    errors = {}
+    for degrees in (0, 90, -90, 180):
+        for s in LEGS:
+            pose_bone = obj.pose.bones[f"LowerLeg.{s}"]
+            ik = pose_bone.constraints.get("IK") or pose_bone.constraints.new("IK")
+            ik.target, ik.subtarget, ik.pole_target, ik.pole_subtarget = obj, f"Foot.{s}", obj, f"PoleTarget.{s}"
+            ik.chain_count, ik.pole_angle = 2, np.radians(degrees)
+        solved = _heads(obj, walk, names)
+        errors[degrees] = float(np.linalg.norm(solved - baked, axis=-1).max())
+    best = min(errors, key=errors.get)
+    for s in LEGS:
+        obj.pose.bones[f"LowerLeg.{s}"].constraints["IK"].pole_angle = np.radians(best)
+    return {"pole_angle_deg": best, "ik_vs_baked_m": errors[best]}
+
+
+def _with_root_motion(obj, walk):
+    """A copy of the in-place walk that travels: the root bone moves forward (-Y) at the speed the feet slide back
+    while down, as a walk with root motion would."""
+    import bpy
+    import numpy as np
+
+    from addon import animdata, rig_io
+
+    rig = rig_io.armature_rig(obj, bpy.context.scene)
+    feet = rig_io.sample_action(bpy.context, obj, walk, rig).positions[:, rig.bone_names.index("Foot.L")]
+    fps = rig_io.scene_fps(bpy.context.scene)
+    down = feet[:-1, 2] < feet[:, 2].min() + 0.05 * obj.data.bones["LowerLeg.L"].length
+    speed = -float(np.median(np.diff(feet[:, 1])[down])) * fps  # units per second, forward
+    action = walk.copy()
+    action.name = walk.name + "_travel"
+    frames = np.arange(walk.frame_range[0], walk.frame_range[1] + 1)
+    forward = np.array(obj.data.bones["Bone"].matrix_local)[:3, :3].T @ np.array([0.0, -1.0, 0.0])
+    for fcurve in animdata.fcurves(action):
+        if fcurve.data_path == 'pose.bones["Bone"].location':
+            animdata.set_keys(fcurve, frames, forward[fcurve.array_index] * speed * (frames - frames[0]) / fps)
+    return action, speed
+
+
+def _set_ik(obj, enabled: bool) -> None:
+    for s in LEGS:
+        obj.pose.bones[f"LowerLeg.{s}"].constraints["IK"].mute = not enabled
+
+
+def scenario_quaternius(out: dict, fbx: str, preset: str, with_ik: str = "0", travel: str = "0") -> None:
+    """Transfer a character's walk with a style preset, read the result back from the evaluated scene, and compare
+    it with what the pipeline produced (SMPL-22 joints) and with the content (loops). ``with_ik``: "1" adds the
+    legs' IK constraints first; ``travel``: "1" transfers a copy of the walk with root motion."""
+    import bpy
+    import numpy as np
+
+    from addon import job as transfer_job
+    from addon import live, mapping_store, rig_io
+    from retarget.canonical import rig_to_smpl22
+    from retarget.resample import resample_linear
+    from retarget.retarget import SMPL_LEG_LENGTH_M
+
+    obj = _import_fbx(fbx)
+    (walk,) = [action for action in bpy.data.actions if action.name.endswith("_Walk")]
+    out["rig"] = _rig_facts(obj)
+    out["actions"] = sorted(action.name.rsplit("|", 1)[-1] for action in bpy.data.actions)
+    if with_ik == "1":
+        out["ik"] = _add_leg_ik(obj, walk)
+    if travel == "1":
+        walk, out["travel_speed_units_s"] = _with_root_motion(obj, walk)
+    original = {(fc.data_path, fc.array_index): [tuple(k.co) for k in fc.keyframe_points]
+                for fc in rig_io.animdata.fcurves(walk)}  # fmt: skip
+    rig = rig_io.armature_rig(obj, bpy.context.scene)
+    detected = mapping_store.detect(rig)
+    out["detected"] = {"preset": detected.preset, "bones": detected.bones}
+    to_m = SMPL_LEG_LENGTH_M / float(  # rig units -> metres of a SMPL-sized body (legs of SMPL's length)
+        np.mean([obj.data.bones[f"UpperLeg.{s}"].length + obj.data.bones[f"LowerLeg.{s}"].length for s in LEGS])
+    )
+    out["units_to_smpl_m"] = to_m
+
+    result = bpy.ops.mcm_ldm.transfer_style(content_object=obj.name, content_action=walk.name, style_preset=preset)
+    out["result"] = sorted(result)
+    action = obj.animation_data.action
+    out["assigned"] = action.name
+    out["content_unchanged"] = original == {(fc.data_path, fc.array_index): [tuple(k.co) for k in fc.keyframe_points]
+                                            for fc in rig_io.animdata.fcurves(walk)}  # fmt: skip
+    out["controls"] = action.get(transfer_job.CONTROLS_PROPERTY, "")
+    job, _ = live._last[bpy.context.scene.name]
+    out["job_preset"] = job.content_map.preset
+    out["skeleton"] = job.session.model.config.skeleton
+    out["frames"] = [len(job.content.frames), len(rig_io.sample_action(bpy.context, obj, action, rig).frames)]
+    keyed = {fcurve.data_path for fcurve in rig_io.animdata.fcurves(action)}
+    out["located_bones"] = sorted(p.split('"')[1] for p in keyed if p.endswith(".location"))
+
+    # What the pipeline produced, again (same conditions and seed: the same motion), and the result read back.
+    produced = transfer_job.rerun(job, job.request.options).joints
+    back = transfer_job.smpl22_joints(bpy.context, obj, action, "result", out["skeleton"])[3]
+    content = job.content_joints
+    n = min(len(back), len(produced))
+    hips, ankles, feet = [1, 2], [7, 8], [10, 11]
+
+    def leg_error(a, b, joints):  # each foot joint relative to its hip: the legs, not the hips' placement
+        count = min(len(a), len(b))
+        return np.linalg.norm((a[:count, joints] - a[:count, hips]) - (b[:count, joints] - b[:count, hips]), axis=-1)
+
+    # At the scene's frames: what the pipeline produced, resampled as the writer does, against the result read back
+    # without resampling; on the frames a loop closing leaves alone.
+    frames = len(job.content.frames)
+    produced_at_frames = resample_linear(produced, 20.0, job.content.fps, frames)
+    motion = rig_io.sample_action(bpy.context, obj, action, job.content_rig)
+    back_at_frames = rig_to_smpl22(out["skeleton"], job.content_rig.rig, job.content_map, motion.local_rotations,
+                                   motion.local_translations, fps=motion.fps, out_fps=motion.fps)  # fmt: skip
+    untouched = rig_io.loop_ramp(frames) == 0 if "loop closed" in out["controls"] else np.ones(frames, dtype=bool)
+    out["untouched_frames"] = [int(untouched.sum()), frames]
+    out["at_frames"] = {
+        "ankle_from_hip_error_m": float(leg_error(back_at_frames, produced_at_frames, ankles)[untouched].max()),
+        "foot_from_hip_error_m": float(leg_error(back_at_frames, produced_at_frames, feet)[untouched].max()),
+        "ankle_from_hip_error_all_frames_m": float(leg_error(back_at_frames, produced_at_frames, ankles).max()),
+        "content_vs_produced_ankle_from_hip_m": float(
+            leg_error(
+                rig_to_smpl22(
+                    out["skeleton"],
+                    job.content_rig.rig,
+                    job.content_map,
+                    job.content.local_rotations,
+                    job.content.local_translations,
+                    fps=motion.fps,
+                    out_fps=motion.fps,
+                ),
+                produced_at_frames,
+                ankles,
+            )[untouched].max()
+        ),  # fmt: skip
+    }
+    out["smpl"] = {  # at 20 fps, read back through the add-on's path (resampled both ways)
+        "ankle_from_hip_error_m": float(leg_error(back, produced, ankles).max()),
+        "ankle_error_m": float(np.linalg.norm(back[:n, ankles] - produced[:n, ankles], axis=-1).max()),
+        "ankle_swing_m": {  # how far the left ankle moves relative to the pelvis (does the result walk?)
+            k: float(np.ptp(v[:, 7] - v[:, 0], axis=0).max()) for k, v in (("content", content), ("result", back))
+        },
+        "first_last_content_m": float(np.linalg.norm(content[0] - content[-1], axis=-1).max()),
+        "first_last_produced_m": float(np.linalg.norm(produced[0] - produced[-1], axis=-1).max()),
+        "first_last_result_m": float(np.linalg.norm(back[0] - back[-1], axis=-1).max()),
+    }
+
+    # On the rig: the feet on the shins, the evaluated result against its own FK keys (IK muted), loops.
+    names = [name for s in LEGS for name in (f"Foot.{s}", f"LowerLeg.{s}_end", f"LowerLeg.{s}")]
+    evaluated = _heads(obj, action, names)  # per side: Foot head, LowerLeg_end head (shin tip), LowerLeg head (knee)
+    out["foot_on_shin_gap_m"] = float(np.linalg.norm(evaluated[:, [0, 3]] - evaluated[:, [1, 4]], axis=-1).max() * to_m)
+    content_heads = _heads(obj, walk, names)
+    out["content_foot_on_shin_gap_m"] = float(
+        np.linalg.norm(content_heads[:, [0, 3]] - content_heads[:, [1, 4]], axis=-1).max() * to_m
+    )
+    if with_ik == "1":
+        _set_ik(obj, False)
+        fk = _heads(obj, action, names)
+        _set_ik(obj, True)
+        out["ik_vs_fk_ankle_m"] = float(np.linalg.norm(evaluated[:, [1, 4]] - fk[:, [1, 4]], axis=-1).max() * to_m)
+        out["ik_vs_fk_knee_m"] = float(np.linalg.norm(evaluated[:, [2, 5]] - fk[:, [2, 5]], axis=-1).max() * to_m)
+        out["ik_constraints_kept"] = all(
+            obj.pose.bones[f"LowerLeg.{s}"].constraints["IK"].influence == 1.0 for s in LEGS
+        )
+    every = [bone.name for bone in obj.data.bones]  # relative to the root bone: a travelling loop is a loop too
+    poses = {k: v - v[:, :1] for k, v in (("content", _heads(obj, walk, ["Bone"] + every)),
+                                           ("result", _heads(obj, action, ["Bone"] + every)))}  # fmt: skip
+    out["rig_first_last_m"] = {k: float(np.linalg.norm(v[0] - v[-1], axis=-1).max() * to_m) for k, v in poses.items()}
+    out["rig_step_m"] = {  # the largest frame-to-frame move of a bone: what a loop seam is compared with
+        k: float(np.linalg.norm(np.diff(v, axis=0), axis=-1).max() * to_m) for k, v in poses.items()
+    }
+
+    # A live guidance update rewrites the same keys, the feet still on the shins.
+    bpy.context.scene.mcm_ldm.guidance = 4.0
+    out["live_result"] = sorted(bpy.ops.mcm_ldm.update_guidance())
+    updated = _heads(obj, obj.animation_data.action, names)
+    out["live_same_action"] = obj.animation_data.action == action
+    out["live_foot_on_shin_gap_m"] = float(
+        np.linalg.norm(updated[:, [0, 3]] - updated[:, [1, 4]], axis=-1).max() * to_m
+    )
+
+
+def scenario_round_trip(out: dict, fbx: str) -> None:
+    """The content's own SMPL-22 joints half a cycle later written back as a "result" and read again, in both
+    retargeting conventions (no model involved): what the rig's reading and writing paths lose, on a rig whose feet
+    hang off the root."""
+    import bpy
+    import numpy as np
+
+    from addon import job as transfer_job
+    from addon import rig_io
+    from mcm_ldm_core.pipeline import TransferResult
+
+    obj = _import_fbx(fbx)
+    (walk,) = [action for action in bpy.data.actions if action.name.endswith("_Walk")]
+    walk.use_frame_range, walk.frame_start, walk.frame_end = True, 1, 25  # one frame short of the loop: no closing
+    request = transfer_job.Request(content_object=obj.name, content_action=walk.name, style_kind="PRESET",
+                                   style_preset="elderly")  # fmt: skip
+    job = transfer_job.read_job(bpy.context, request)
+    for skeleton, fps in (("legacy", 24), ("canonical", 24), ("legacy", 20), ("canonical", 20)):
+        bpy.context.scene.render.fps = fps  # at 20 fps no resampling: what the rig I/O alone loses
+        rig, joint_map, motion, joints, rest_frame = transfer_job.smpl22_joints(bpy.context, obj, walk, "content",
+                                                                                skeleton)  # fmt: skip
+        model = type("Model", (), {"config": type("Config", (), {"skeleton": skeleton})()})()
+        fake = dataclasses.replace(job, content_rig=rig, content_map=joint_map, content=motion, content_joints=joints,
+                                   rest_frame=rest_frame, output_name=f"round_trip_{skeleton}_{fps}",
+                                   session=type("Session", (), {"model": model})())  # fmt: skip
+        # Half a cycle later, on the content's own path: legs posed unlike the content's at every frame.
+        shifted = np.roll(joints, len(joints) // 2, axis=0)
+        shifted[..., [0, 2]] += joints[:, :1, [0, 2]] - shifted[:, :1, [0, 2]]
+        contacts = np.zeros((len(joints), 4), dtype=bool)
+        action = transfer_job.write_result(fake, TransferResult(features=np.zeros((0, 263)), joints=shifted,
+                                                                contacts=contacts))  # fmt: skip
+        back = transfer_job.smpl22_joints(bpy.context, obj, action, "result", skeleton)[3]
+        error = np.linalg.norm(back - shifted, axis=-1)
+        out[f"{skeleton}@{fps}"] = {
+            "attached": sorted(rig.attached),
+            "ankle_error_m": float(error[:, [7, 8]].max()),
+            "joint_error_m": float(error.max()),
+            "controls": action.get(transfer_job.CONTROLS_PROPERTY, ""),
+        }
+        rig_io.animdata.assign(obj, walk)
+
+
+def main() -> None:
+    name, out_path, *args = sys.argv[1:]
+    out: dict = {}
+    code = 0
+    try:
+        globals()[f"scenario_{name}"](out, *args)
+    except BaseException:  # reported to the test through the JSON file
+        out["exception"] = traceback.format_exc()
+        code = 1
+    Path(out_path).write_text(json.dumps(out, indent=1, default=str), encoding="utf-8")
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(code)
+
+
+if __name__ == "__main__":
+    sys.path.insert(0, str(REPO_ROOT))
+    main()

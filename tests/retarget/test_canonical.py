@@ -1,0 +1,336 @@
+"""Canonical SMPL-22 retargeting: rest poses map to the canonical T-pose, round trips, real rigs' widths, errors."""
+
+from __future__ import annotations
+
+import tarfile
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from retarget import quaternion, smpl22
+from retarget.bvh import read_bvh
+from retarget.bvh_smpl import bvh_to_smpl22, guess_units_to_m, rig_from_bvh, smpl22_to_bvh
+from retarget.canonical import SKELETONS, from_canonical_smpl22, to_canonical_smpl22
+from retarget.canonical_skeleton import (
+    CANONICAL_DIRECTIONS,
+    CANONICAL_REST_M,
+    canonical_fk,
+    derive_canonical_directions,
+    rest_pose_report,
+    rig_reference,
+    segment_rotations,
+)
+from retarget.mapping import JointMap, detect_mapping
+from retarget.retarget import RetargetError, Rig
+
+SHARED = Path(__file__).resolve().parents[2].parent / "shared"
+REFERENCE_JOINTS = SHARED / "reference" / "humanml3d" / "012314_joints.npy"
+DATA = SHARED / "data"
+RNG = np.random.default_rng(11)
+X_AXIS = np.array([1.0, 0.0, 0.0])
+
+
+def reference_joints() -> np.ndarray:
+    if not REFERENCE_JOINTS.exists():
+        pytest.skip(f"HumanML3D reference joints not found at {REFERENCE_JOINTS}")
+    return np.load(REFERENCE_JOINTS).astype(np.float64)
+
+
+# --- test rigs -----------------------------------------------------------------------------------------------------
+
+
+def build_rig(world: dict[str, np.ndarray], parents: dict[str, str | None], *, along_x: bool = False,
+              random_axes: bool = False) -> Rig:
+    """A rig from world rest positions (names in parents-first order); rest frames identity, along local X or
+    random."""
+    names = list(world)
+    parent_idx = np.array([-1 if parents[n] is None else names.index(parents[n]) for n in names])
+    pos = np.array([world[n] for n in names], dtype=np.float64)
+    frames = quaternion.identity((len(names),))
+    for j in range(len(names)):
+        if random_axes:
+            frames[j] = quaternion.normalize(RNG.normal(size=4))
+        elif along_x:
+            kids = np.flatnonzero(parent_idx == j)
+            bone = pos[kids[0]] - pos[j] if len(kids) else np.zeros(3)
+            if np.linalg.norm(bone) > 1e-9:
+                frames[j] = quaternion.qbetween(X_AXIS, bone)
+    offsets = pos.copy()
+    rest = frames.copy()
+    for j, p in enumerate(parent_idx):
+        if p >= 0:
+            offsets[j] = quaternion.qrot(quaternion.qinv(frames[p]), pos[j] - pos[p])
+            rest[j] = quaternion.qmul(quaternion.qinv(frames[p]), frames[j])
+    return Rig(names=names, parents=parent_idx, rest_offsets=offsets, rest_rotations=rest)
+
+
+def canonical_world(**moves: np.ndarray) -> dict[str, np.ndarray]:
+    """SMPL joint name -> world rest position: the canonical T-pose at pelvis height 0.95, some joints moved."""
+    world = {n: CANONICAL_REST_M[i] + [0.0, 0.95, 0.0] for i, n in enumerate(smpl22.JOINT_NAMES)}
+    for name, delta in moves.items():
+        world[name] = world[name] + np.asarray(delta)
+    return world
+
+
+def smpl_parents() -> dict[str, str | None]:
+    return {n: (None if p < 0 else smpl22.JOINT_NAMES[p]) for n, p in zip(smpl22.JOINT_NAMES, smpl22.PARENTS)}
+
+
+def moved_rig() -> Rig:
+    """Hips wider and forward, narrower shoulders, a higher neck: other joint-placement conventions."""
+    world = canonical_world(left_hip=[0.05, 0.03, 0.04], right_hip=[-0.05, 0.03, 0.04], left_collar=[-0.03, 0, 0],
+                            right_collar=[0.03, 0, 0], left_shoulder=[-0.06, 0.02, -0.03],
+                            right_shoulder=[0.06, 0.02, -0.03], neck=[0, 0.04, -0.02])  # fmt: skip
+    # the limbs below a moved joint move with it (T-pose kept)
+    for side, s in (("left", 1), ("right", -1)):
+        for joint in ("knee", "ankle", "foot"):
+            world[f"{side}_{joint}"] = world[f"{side}_{joint}"] + [0.05 * s, 0.03, 0.04]
+        for joint in ("elbow", "wrist"):
+            world[f"{side}_{joint}"] = world[f"{side}_{joint}"] + [-0.06 * s, 0.02, -0.03]
+    return build_rig(world, smpl_parents())
+
+
+def zero_offset_rig() -> Rig:
+    """CMU-like: zero-length collars (`LeftShoulder` at spine3) and `LHipJoint`-style extra hip bones."""
+    world = canonical_world(left_collar=CANONICAL_REST_M[9] - CANONICAL_REST_M[13],
+                            right_collar=CANONICAL_REST_M[9] - CANONICAL_REST_M[14])  # fmt: skip
+    parents = smpl_parents()
+    out: dict[str, np.ndarray] = {}
+    out_parents: dict[str, str | None] = {}
+    for name in smpl22.JOINT_NAMES:
+        if name in ("left_hip", "right_hip"):
+            extra = name + "_joint"  # zero offset from the pelvis, unmapped
+            out[extra], out_parents[extra] = world["pelvis"], "pelvis"
+            out[name], out_parents[name] = world[name], extra
+        else:
+            out[name], out_parents[name] = world[name], parents[name]
+    return build_rig(out, out_parents)
+
+
+def twist_rig() -> Rig:
+    """Unmapped twist bones halfway along the upper arms, and an extra spine bone between spine1 and spine2."""
+    world = canonical_world()
+    out: dict[str, np.ndarray] = {}
+    out_parents: dict[str, str | None] = {}
+    inserted = {"left_elbow": ("left_arm_twist", "left_shoulder"), "right_elbow": ("right_arm_twist", "right_shoulder"),
+                "spine2": ("spine1b", "spine1")}  # fmt: skip
+    for name in smpl22.JOINT_NAMES:
+        parent = smpl_parents()[name]
+        if name in inserted:
+            extra, above = inserted[name]
+            out[extra], out_parents[extra] = 0.5 * (world[above] + world[name]) + [0, 0, 0.01], above
+            parent = extra
+        out[name], out_parents[name] = world[name], parent
+    return build_rig(out, out_parents, along_x=True)
+
+
+def a_pose_rig() -> Rig:
+    """Arms 45 degrees down in the rest pose."""
+    world = canonical_world()
+    for side, s in (("left", 1), ("right", -1)):
+        shoulder = world[f"{side}_shoulder"]
+        turn = quaternion.from_axis_angle(np.array([0.0, 0.0, 1.0]), np.array(-s * np.pi / 4))
+        for joint in ("elbow", "wrist"):
+            world[f"{side}_{joint}"] = shoulder + quaternion.qrot(turn, world[f"{side}_{joint}"] - shoulder)
+    return build_rig(world, smpl_parents(), random_axes=True)
+
+
+RIGS = {
+    "moved": moved_rig,
+    "zero_offsets": zero_offset_rig,
+    "other_axes": lambda: build_rig(canonical_world(), smpl_parents(), random_axes=True),
+    "along_x": lambda: build_rig(canonical_world(), smpl_parents(), along_x=True),
+    "twist_bones": twist_rig,
+    "a_pose": a_pose_rig,
+}
+
+
+def joint_map_of(rig: Rig) -> JointMap:
+    return JointMap(preset=None, bones={n: n for n in smpl22.JOINT_NAMES}, score=1.0)
+
+
+def reference_local(rig: Rig) -> tuple[np.ndarray, np.ndarray]:
+    """Local rotations/translations (1, J, ...) of the rig's (corrected) reference pose."""
+    ref = rig_reference(rig, joint_map_of(rig).source_indices(rig.names))
+    world = quaternion.qmul(quaternion.qinv(rig.rig_to_yup), ref.world)
+    pos = rig.from_yup_m(ref.positions_m)
+    local_rot = world.copy()
+    local_trans = pos.copy()
+    for j, p in enumerate(rig.parents):
+        if p >= 0:
+            local_rot[j] = quaternion.qmul(quaternion.qinv(world[p]), world[j])
+            local_trans[j] = quaternion.qrot(quaternion.qinv(world[p]), pos[j] - pos[p])
+    return local_rot[None], local_trans[None]
+
+
+def canonical_motion(frames: int = 15) -> np.ndarray:
+    """Random segment rotations about the canonical rest, a wandering root."""
+    axes = RNG.normal(size=(frames, 22, 3))
+    rotations = quaternion.from_axis_angle(axes, RNG.uniform(-0.7, 0.7, size=(frames, 22)))
+    root = np.cumsum(RNG.normal(scale=0.03, size=(frames, 3)), axis=0) + [0, 0.9, 0]
+    return canonical_fk(root, rotations)
+
+
+def humanml3d_on_canonical() -> np.ndarray:
+    joints = reference_joints()
+    return canonical_fk(joints[:, 0], segment_rotations(joints, CANONICAL_REST_M, None))
+
+
+# --- the canonical skeleton ----------------------------------------------------------------------------------------
+
+
+def test_canonical_constants_rederive_from_the_reference() -> None:
+    joints = reference_joints()
+    np.testing.assert_allclose(derive_canonical_directions(joints), CANONICAL_DIRECTIONS, atol=2e-6)
+    lengths = np.linalg.norm(CANONICAL_REST_M[1:] - CANONICAL_REST_M[list(smpl22.PARENTS[1:])], axis=-1)
+    np.testing.assert_allclose(lengths, smpl22.BONE_LENGTHS_M[1:], atol=1e-12)
+    hips = np.linalg.norm(joints[:, 1] - joints[:, 2], axis=-1).mean()
+    shoulders = np.linalg.norm(joints[:, 16] - joints[:, 17], axis=-1).mean()
+    assert np.linalg.norm(CANONICAL_REST_M[1] - CANONICAL_REST_M[2]) == pytest.approx(hips, rel=0.01)
+    assert np.linalg.norm(CANONICAL_REST_M[16] - CANONICAL_REST_M[17]) == pytest.approx(shoulders, rel=0.05)
+    assert CANONICAL_REST_M[13, 0] > 0 and CANONICAL_REST_M[10, 2] > 0  # left is +X, the character faces +Z
+
+
+@pytest.mark.parametrize("name", list(RIGS))
+def test_reference_pose_maps_to_the_canonical_rest(name: str) -> None:
+    rig = RIGS[name]()
+    rot, trans = reference_local(rig)
+    pos, world = rig.forward_kinematics(rot, trans)
+    for rotations in (world, None):
+        out = to_canonical_smpl22(pos, rotations, rig, joint_map_of(rig), fps=20)
+        np.testing.assert_allclose(out[0] - out[0, :1], CANONICAL_REST_M, atol=1e-9)
+
+
+def test_a_pose_is_detected_and_corrected() -> None:
+    rig = a_pose_rig()
+    report = rest_pose_report(rig, joint_map_of(rig))
+    assert report.kind == "A-pose" and report.arm_drop_deg == pytest.approx((45.0, 45.0))
+    assert set(report.corrected) == {"left_shoulder->left_elbow", "right_shoulder->right_elbow"}
+    assert "A-pose" in str(report)
+    # the rest itself (arms down) is not the T-pose: it maps to canonical arms 45 degrees down
+    pos, world = rig.forward_kinematics(rig.rest_rotations[None], rig.rest_offsets[None])
+    out = to_canonical_smpl22(pos, world, rig, joint_map_of(rig), fps=20)[0]
+    arm = out[18] - out[16]
+    assert np.degrees(np.arcsin(-arm[1] / np.linalg.norm(arm))) == pytest.approx(45.0, abs=1e-6)
+    plain = build_rig(canonical_world(), smpl_parents())
+    assert rest_pose_report(plain, joint_map_of(plain)).kind == "T-pose"
+
+
+# --- round trips ---------------------------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("name", list(RIGS))
+@pytest.mark.parametrize("motion", ["random", "humanml3d"])
+def test_canonical_to_rig_and_back(name: str, motion: str) -> None:
+    rig = RIGS[name]()
+    joint_map = joint_map_of(rig)
+    joints = canonical_motion() if motion == "random" else humanml3d_on_canonical()
+    rot, trans = from_canonical_smpl22(joints, rig, joint_map, out_fps=20)
+    pos, world = rig.forward_kinematics(rot, trans)
+    back = to_canonical_smpl22(pos, world, rig, joint_map, fps=20)
+    np.testing.assert_allclose(back, joints, atol=1e-6)
+
+
+@pytest.mark.parametrize("name", list(RIGS))
+def test_rig_to_canonical_and_back_with_the_content_as_reference(name: str) -> None:
+    rig = RIGS[name]()
+    joint_map = joint_map_of(rig)
+    axes = RNG.normal(size=(12, rig.num_joints, 3))
+    angles = RNG.uniform(-0.6, 0.6, (12, rig.num_joints))
+    rot = quaternion.qmul(rig.rest_rotations, quaternion.from_axis_angle(axes, angles))
+    trans = np.broadcast_to(rig.rest_offsets, rot.shape[:2] + (3,)).copy()
+    trans[:, 0] += np.cumsum(RNG.normal(scale=0.05, size=(12, 3)), axis=0)
+    pos, world = rig.forward_kinematics(rot, trans)
+    joints = to_canonical_smpl22(pos, world, rig, joint_map, fps=20)
+    lengths = np.linalg.norm(joints[:, 1:] - joints[:, list(smpl22.PARENTS[1:])], axis=-1)
+    np.testing.assert_allclose(lengths, np.broadcast_to(smpl22.BONE_LENGTHS_M[1:], lengths.shape), atol=1e-9)
+    rot_out, trans_out = from_canonical_smpl22(joints, rig, joint_map, out_fps=20, reference=(rot, trans))
+    np.testing.assert_allclose(rig.forward_kinematics(rot_out, trans_out)[0], pos, atol=1e-6)
+
+
+# --- real rigs -----------------------------------------------------------------------------------------------------
+
+FAMILIES = {  # archive, clips to take, frame taken as the reference pose (None: the BVH rest)
+    "bandai": ("bandai-namco-2.tar.xz", 3, 0),  # its BVH rest has every bone along local X: not a pose
+    "cmu31": ("cmu-31.tar.xz", 2, None),
+    "cc": ("cmu-cc-rig.tar.xz", 3, None),
+}
+
+
+def extract_clips(archive: str, count: int, out_dir: Path) -> list[Path]:
+    path = DATA / archive
+    if not path.exists():
+        pytest.skip(f"shared data {path} not found")
+    found = []
+    with tarfile.open(path, mode="r:xz") as tar:
+        for member in tar:
+            if member.isfile() and member.name.endswith(".bvh"):
+                tar.extract(member, out_dir, filter="data")
+                found.append(out_dir / member.name)
+                if len(found) >= count:
+                    break
+    return found
+
+
+@pytest.mark.parametrize("family", list(FAMILIES))
+def test_real_rigs_land_on_the_canonical_widths(family: str, tmp_path: Path) -> None:
+    joints_ref = reference_joints()
+    ref_hips = np.linalg.norm(joints_ref[:, 1] - joints_ref[:, 2], axis=-1).mean()
+    ref_shoulders = np.linalg.norm(joints_ref[:, 16] - joints_ref[:, 17], axis=-1).mean()
+    archive, count, rest_frame = FAMILIES[family]
+    hips, shoulders = [], []
+    for path in extract_clips(archive, count, tmp_path):
+        clip = read_bvh(path)
+        clip = type(clip)(clip.skeleton, clip.frame_time_s, clip.motion[:600])  # a few seconds are enough
+        units = guess_units_to_m(clip)
+        joint_map = detect_mapping(clip.skeleton.names, clip.skeleton.parents)
+        joints, _ = bvh_to_smpl22(clip, units_to_m=units, joint_map=joint_map, skeleton="canonical",
+                                  rest_frame=rest_frame)  # fmt: skip
+        hips.append(np.linalg.norm(joints[:, 1] - joints[:, 2], axis=-1).mean())
+        shoulders.append(np.linalg.norm(joints[:, 16] - joints[:, 17], axis=-1).mean())
+        # and back onto the clip's own rig, the clip as reference
+        joints_src, _ = bvh_to_smpl22(clip, units_to_m=units, joint_map=joint_map, out_fps=clip.fps,
+                                      skeleton="canonical", rest_frame=rest_frame)  # fmt: skip
+        back = smpl22_to_bvh(joints_src, clip, units_to_m=units, joint_map=joint_map, fps=clip.fps,
+                             skeleton="canonical", rest_frame=rest_frame)  # fmt: skip
+        mapped = [clip.skeleton.names.index(b) for b in joint_map.bones.values()]
+        error_m = np.linalg.norm(back.world_positions()[:, mapped] - clip.world_positions()[:, mapped], axis=-1)
+        assert error_m.max() * units < 1e-3, (path.name, error_m.max() * units)
+    assert np.mean(hips) == pytest.approx(ref_hips, rel=0.05)
+    assert np.mean(shoulders) == pytest.approx(ref_shoulders, rel=0.05)
+
+
+# --- errors and the legacy convention ------------------------------------------------------------------------------
+
+
+def test_unknown_skeleton_and_bad_rest_frame_raise(tmp_path: Path) -> None:
+    rig = build_rig(canonical_world(), smpl_parents())
+    pos, world = rig.forward_kinematics(rig.rest_rotations[None].repeat(3, 0), rig.rest_offsets[None].repeat(3, 0))
+    with pytest.raises(RetargetError, match=r"rest_frame 3 is out of range for a motion of 3 frames"):
+        to_canonical_smpl22(pos, world, rig, joint_map_of(rig), fps=20, rest_frame=3)
+    with pytest.raises(RetargetError, match="rest_frame needs"):
+        from_canonical_smpl22(CANONICAL_REST_M[None], rig, joint_map_of(rig), out_fps=20, rest_frame=0)
+    assert SKELETONS == ("legacy", "canonical")
+    clip_path = extract_clips("cmu-31.tar.xz", 1, tmp_path)[0]
+    clip = read_bvh(clip_path)
+    with pytest.raises(RetargetError, match=r"^unknown skeleton 'smpl': expected one of legacy, canonical$"):
+        bvh_to_smpl22(clip, units_to_m=0.01, skeleton="smpl")
+    with pytest.raises(RetargetError, match="rest_frame is for the canonical skeleton only"):
+        bvh_to_smpl22(clip, units_to_m=0.01, rest_frame=0)
+    with pytest.raises(RetargetError, match="out of range"):
+        smpl22_to_bvh(CANONICAL_REST_M[None], clip, units_to_m=0.01, skeleton="canonical", rest_frame=-1)
+    with pytest.raises(RetargetError, match="unknown skeleton"):
+        smpl22_to_bvh(CANONICAL_REST_M[None], clip, units_to_m=0.01, skeleton="Canonical")
+
+
+def test_legacy_is_the_default_and_unchanged(tmp_path: Path) -> None:
+    from retarget.retarget import to_smpl22
+
+    clip = read_bvh(extract_clips("cmu-31.tar.xz", 1, tmp_path)[0])
+    clip = type(clip)(clip.skeleton, clip.frame_time_s, clip.motion[:200])
+    default, joint_map = bvh_to_smpl22(clip, units_to_m=0.01)
+    legacy = to_smpl22(clip.world_positions(), rig_from_bvh(clip.skeleton, 0.01), joint_map, fps=clip.fps)
+    np.testing.assert_array_equal(default, legacy)
+    canonical, _ = bvh_to_smpl22(clip, units_to_m=0.01, skeleton="canonical")
+    assert np.abs(canonical - legacy).max() > 0.01  # the conventions do differ
