@@ -110,7 +110,9 @@ class MCM_LDM_OT_transfer_style(bpy.types.Operator):
         action = transfer_job.write_result(job, result)
         live.remember(context.scene.name, job, action.name)
         seconds = result.seconds.get("total", 0.0)
-        self.report({"INFO"}, f"wrote action {action.name!r} ({len(job.content.frames)} frames, {seconds:.1f} s)")
+        controls = action.get(transfer_job.CONTROLS_PROPERTY, "")  # IK controls keyed too, when the rig has them
+        self.report({"INFO"}, f"wrote action {action.name!r} ({len(job.content.frames)} frames, {seconds:.1f} s)"
+                              + (f"; {controls}" if controls else ""))  # fmt: skip
         context.scene.mcm_ldm.status = f"wrote {action.name}"
         return {"FINISHED"}
 

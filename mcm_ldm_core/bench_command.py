@@ -250,6 +250,33 @@ def _parse_args(args: argparse.Namespace, model: ModelFolder) -> tuple[list[str]
     return asked, batches
 
 
+def sampling_peak(model: ModelFolder, backends: dict[str, Backend], latency: Latency) -> dict[str, dict[str, float]]:
+    """For each ONNX backend: the sampling loop's GFLOP per step (from its graphs' shapes), the rate it reached in
+    the 50-step latency run, and the GEMM peak of onnxruntime on the same threads; empty without ``onnx``."""
+    try:
+        import onnx  # noqa: F401 - the graphs' shapes need it
+    except ImportError:
+        return {}
+    from .bench_peak import gemm_peak_gflops, step_gflop
+    from .options import steps_to_run
+    from .pipeline import window_starts
+
+    defaults = SamplingOptions.defaults(model.config)
+    windows = len(window_starts(CONTENT_FRAMES - 1, model.config.window))
+    rows = windows * (1 if model.config.denoiser.guidance_input else 2)
+    steps = steps_to_run(LATENCY_STEPS[0], defaults.strength)
+    figures = {}
+    for label, backend in backends.items():
+        if not label.startswith("onnx"):
+            continue
+        gflop = step_gflop(model, rows, backend.precision)
+        rate = gflop * steps / latency[label][str(LATENCY_STEPS[0])]["denoise"]
+        peak = gemm_peak_gflops(backend.threads or 1, backend.precision)
+        figures[label] = {"gflop_per_step": gflop, "rows": rows, "gflops": rate, "gemm_peak_gflops": peak,
+                          "share_of_peak": rate / peak}  # fmt: skip
+    return figures
+
+
 def cold_start(model: ModelFolder, threads: int | None, repeats: int) -> dict[str, float]:
     """The command line's cold start on this machine: ``mcm-ldm transfer`` of a `COLD_START_FRAMES`-frame content
     (.npy) with a style preset to a BVH, timed from process start to the output written (median of ``repeats``
@@ -306,6 +333,9 @@ def run_bench(args: argparse.Namespace) -> int:
             report[key] = report["torch_cpu_e2e_s"] / report[f"{onnx_label}_e2e_s"]
     if args.parity_pairs > 0:
         report["parity"] = parity(model, validation_pairs(args.dataset, args.parity_pairs), args.threads)
+    peak = sampling_peak(model, backends, latency)
+    if peak:
+        report["sampling_peak"] = peak
     if model.style_presets:
         print("\rbench: cold start of the command line ...", end="", file=sys.stderr, flush=True)
         report["cold_start"] = cold_start(model, args.threads, args.repeats)
@@ -340,6 +370,10 @@ def format_report(report: dict) -> str:
     if "onnx_int8_speedup_vs_torch_cpu" in report:
         lines.append(f"ONNX CPU int8 vs torch CPU, 50 steps end to end: "
                      f"{report['onnx_int8_speedup_vs_torch_cpu']:.2f}x faster")  # fmt: skip
+    for label, peak in report.get("sampling_peak", {}).items():
+        lines.append(f"{label}: sampling {peak['gflop_per_step']:.3f} GFLOP per step ({peak['rows']} rows) at "
+                     f"{peak['gflops']:.0f} GFLOPS = {100 * peak['share_of_peak']:.0f} % of onnxruntime's GEMM peak "
+                     f"on these threads ({peak['gemm_peak_gflops']:.0f} GFLOPS)")  # fmt: skip
     if "cold_start" in report:
         cold = report["cold_start"]
         lines.append(f"mcm-ldm transfer of a {cold['frames']}-frame clip: cold {cold['cold_cli_s']:.2f} s (process "

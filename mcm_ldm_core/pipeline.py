@@ -405,7 +405,11 @@ class StyleTransferSession:
         features = gaussian_smooth(features, DECODE_SMOOTHING_FRAMES).astype(np.float32)
         if trajectory == "keep":
             features[:, KEEP_TRAJECTORY_DIMS] = content.features[:, KEEP_TRAJECTORY_DIMS]
-        joints = with_skeleton_lengths(joints_from_features(features, with_final_frame=True))
+        joints = joints_from_features(features, with_final_frame=True)
+        # The final frame comes from the last row's decoded joint velocities, which need not agree with its decoded
+        # positions (a 1-4 cm jump): hold the last pose around the root instead, moved as the root moves.
+        joints[-1] = joints[-2] + (joints[-1, :1] - joints[-2, :1])
+        joints = with_skeleton_lengths(joints)
         contacts = features[:, FOOT_CONTACTS] > CONTACT_PROBABILITY
         contacts = np.concatenate([contacts, contacts[-1:]])
         if foot_lock:

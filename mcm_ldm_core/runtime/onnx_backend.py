@@ -30,6 +30,9 @@ ONNX_FILES = {
 
 
 SAMPLING_GRAPHS = ("content_encoder", "denoiser")  # the graphs run at every sampling step
+# The most rows one graph call takes: larger batches (a long clip's windows, many pairs) run in chunks of this
+# many. onnxruntime keeps the memory of its largest call (a 10-minute clip's 250 windows at once: about 600 MB).
+MAX_BATCH_ROWS = 64
 # Precisions (backend.PRECISIONS): float32, every graph as exported (agrees with the torch backend); int8, the
 # sampling graphs' matrix products in integers (mcm_ldm_core.onnx_int8: faster, not the torch backend's numbers).
 
@@ -170,7 +173,16 @@ class OnnxBackend:
             _check_weights(self._sessions[graph], path)
 
     def _run(self, graph: str, **inputs: np.ndarray) -> list[np.ndarray]:
-        return self._sessions[graph].run(None, inputs)
+        """Run a graph; batches over `MAX_BATCH_ROWS` rows run in chunks of that many (every input and output is
+        batch-first and rows are computed independently, so the result is the same), which bounds the memory
+        onnxruntime keeps for a long clip's hundreds of windows."""
+        rows = len(next(iter(inputs.values())))
+        if rows <= MAX_BATCH_ROWS:
+            return self._sessions[graph].run(None, inputs)
+        chunks = [self._sessions[graph].run(None, {name: value[start : start + MAX_BATCH_ROWS]
+                                                   for name, value in inputs.items()})
+                  for start in range(0, rows, MAX_BATCH_ROWS)]  # fmt: skip
+        return [np.concatenate(parts) for parts in zip(*chunks)]
 
     def encode_motion(self, feats: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         mu, logvar = self._run("vae_encoder", features=_float32(feats))

@@ -24,13 +24,15 @@ SCENARIO_TIMEOUT_S = 600
 OLDER_BLENDERS = {"4.2": "4.2.23", "4.5": "4.5.15"}
 
 
-def run_scenario(python: str | Path, name: str, *args: str | Path, tmp_path: Path, env: dict | None = None) -> dict:
-    """Run one scenario in a fresh process; returns what it wrote (fails the test on an exception or a hang)."""
+def run_scenario(python: str | Path, name: str, *args: str | Path, tmp_path: Path, env: dict | None = None,
+                 script: Path = SCENARIOS) -> dict:  # fmt: skip
+    """Run one scenario of ``script`` in a fresh process; returns what it wrote (fails the test on an exception or a
+    hang)."""
     out = tmp_path / f"{name}.json"
     environment = {**os.environ, "OMP_NUM_THREADS": "1", "BLENDER_USER_RESOURCES": str(tmp_path / "blender-user")}
     environment.update(env or {})
     try:
-        done = subprocess.run([str(python), str(SCENARIOS), name, str(out), *map(str, args)], cwd=tmp_path,
+        done = subprocess.run([str(python), str(script), name, str(out), *map(str, args)], cwd=tmp_path,
                               env=environment, capture_output=True, text=True, timeout=SCENARIO_TIMEOUT_S)  # fmt: skip
     except subprocess.TimeoutExpired as expired:
         pytest.fail(f"scenario {name} did not finish within {SCENARIO_TIMEOUT_S} s: {(expired.stderr or '')[-2000:]}")

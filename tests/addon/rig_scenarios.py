@@ -9,10 +9,7 @@ the add-on is driven through ``bpy.ops``, and what was read back from the evalua
 from __future__ import annotations
 
 import dataclasses
-import json
-import os
 import sys
-import traceback
 from pathlib import Path
 
 REPO_ROOT = Path(__file__).resolve().parents[2]
@@ -292,21 +289,8 @@ def scenario_round_trip(out: dict, fbx: str) -> None:
         rig_io.animdata.assign(obj, walk)
 
 
-def main() -> None:
-    name, out_path, *args = sys.argv[1:]
-    out: dict = {}
-    code = 0
-    try:
-        globals()[f"scenario_{name}"](out, *args)
-    except BaseException:  # reported to the test through the JSON file
-        out["exception"] = traceback.format_exc()
-        code = 1
-    Path(out_path).write_text(json.dumps(out, indent=1, default=str), encoding="utf-8")
-    sys.stdout.flush()
-    sys.stderr.flush()
-    os._exit(code)
-
-
 if __name__ == "__main__":
     sys.path.insert(0, str(REPO_ROOT))
-    main()
+    from scenarios import main  # the runner of tests/addon/scenarios.py, beside this file
+
+    main(globals())

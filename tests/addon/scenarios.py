@@ -135,8 +135,10 @@ def scenario_transfer(out: dict, content: str, style: str, backend: str = "auto"
     from mcm_ldm_core.model_files import ModelFolder
 
     skeleton = ModelFolder.load(None).config.skeleton
+    # The rig's own feet are measured through the legacy reading (its joint positions, lengths made SMPL's): the
+    # canonical one puts the toes where SMPL-22's canonical foot would be, which is not where this rig's toes are.
     for label, measured in (("content", bpy.data.actions["walk"]), ("result", action)):
-        joints = job.smpl22_joints(bpy.context, walker, measured, label, skeleton)[3]
+        joints = job.smpl22_joints(bpy.context, walker, measured, label, "legacy")[3]
         out[f"skate_{label}"] = foot_skate_ratio(joints)
         out[f"contact_{label}"] = foot_contact_share(joints)
     # The same transfer through the numpy path (retarget's BVH I/O, no Blender): the add-on's rig I/O adds nothing.
@@ -152,8 +154,7 @@ def scenario_transfer(out: dict, content: str, style: str, backend: str = "auto"
     name, precision = BACKEND_CHOICES[backend]
     reference = transfer(content_joints, style_joints, backend=name, precision=precision)
     on_rig = smpl22_to_bvh(reference.joints, clip, units_to_m=0.01, joint_map=joint_map, skeleton=skeleton)
-    out["skate_numpy_path"] = foot_skate_ratio(bvh_to_smpl22(on_rig, units_to_m=0.01, joint_map=joint_map,
-                                                             skeleton=skeleton)[0])  # fmt: skip
+    out["skate_numpy_path"] = foot_skate_ratio(bvh_to_smpl22(on_rig, units_to_m=0.01, joint_map=joint_map)[0])
     # A live-guidance update rewrites the same action in place.
     ANIMDATA.assign(walker, action)
     before = _fcurve_snapshot(action)
@@ -506,12 +507,15 @@ def scenario_installed(out: dict, zip_path: str, content: str, style: str) -> No
     out["presets_folder"] = str(importlib.import_module(package + ".mapping_store").presets_folder())
 
 
-def main() -> None:
+def main(scenarios: dict) -> None:
+    """Run ``scenario_<name>`` of the module namespace ``scenarios`` (the command line: name, output .json, its
+    arguments) and write what it recorded, or the exception, as JSON; exit without Python's interpreter shutdown
+    (the PyPI bpy 4.5 can hang there)."""
     name, out_path, *args = sys.argv[1:]
     out: dict = {}
     code = 0
     try:
-        globals()[f"scenario_{name}"](out, *args)
+        scenarios[f"scenario_{name}"](out, *args)
     except BaseException:  # reported to the test through the JSON file
         out["exception"] = traceback.format_exc()
         code = 1
@@ -523,4 +527,4 @@ def main() -> None:
 
 if __name__ == "__main__":
     sys.path.insert(0, str(REPO_ROOT))
-    main()
+    main(globals())

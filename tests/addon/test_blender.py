@@ -125,8 +125,10 @@ def test_panel_settings_and_mapping_presets(blender_python: str, clip_paths: dic
     out = run_scenario(blender_python, "panel", clip_paths["walk"], tmp_path=tmp_path)
     assert out["panel"] == {"category": "Style Transfer", "space": "VIEW_3D", "region": "UI"}
     # every entry point's defaults are the shipped model's configuration
-    assert out["panel_defaults"] == out["operator_defaults"] == out["batch_defaults"] == out["model_defaults"]
-    assert out["update_defaults"] == out["model_defaults"][:1] + out["model_defaults"][2:3]
+    model = out["model_defaults"]
+    for defaults in (out["panel_defaults"], out["operator_defaults"], out["batch_defaults"]):  # Blender: float32
+        assert defaults == [pytest.approx(v, rel=1e-6) if isinstance(v, float) else v for v in model]
+    assert out["update_defaults"] == [pytest.approx(model[0], rel=1e-6), pytest.approx(model[2], rel=1e-6)]
     assert out["guidance"] == [0.0, 20.0, 6.0]  # the widest range any model allows; the slider: the shipped one's
     assert out["backends"] == ["auto", "onnx", "onnx_int8", "torch"]
     assert out["warmed_up"] == [1, 1]  # the first draw loaded the model and backend in the background

@@ -8,15 +8,13 @@ Lengths are in metres of a SMPL-sized body (the characters are 4.8 Blender units
 from __future__ import annotations
 
 import json
-import os
-import subprocess
 import tarfile
 from pathlib import Path
 
 import pytest
 
 from retarget.mapping import detect_mapping, list_presets, load_preset
-from tests.addon.blender_helpers import HERE, SCENARIO_TIMEOUT_S, older_blender_python
+from tests.addon.blender_helpers import HERE, older_blender_python, run_scenario
 from tests.data_helpers import DATA_DIR
 
 ARCHIVE = DATA_DIR / "quaternius-cc0.tar.xz"
@@ -90,19 +88,8 @@ def characters(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 
 def _run(python: str | Path, name: str, *args: str | Path, tmp_path: Path) -> dict:
-    """Run a scenario of ``rig_scenarios.py`` in its own process (as `blender_helpers.run_scenario` does)."""
-    out = tmp_path / f"{name}.json"
-    environment = {**os.environ, "OMP_NUM_THREADS": "1", "BLENDER_USER_RESOURCES": str(tmp_path / "blender-user")}
-    try:
-        done = subprocess.run([str(python), str(SCENARIOS), name, str(out), *map(str, args)], cwd=tmp_path,
-                              env=environment, capture_output=True, text=True, timeout=SCENARIO_TIMEOUT_S)  # fmt: skip
-    except subprocess.TimeoutExpired as expired:
-        pytest.fail(f"scenario {name} did not finish within {SCENARIO_TIMEOUT_S} s: {(expired.stderr or '')[-2000:]}")
-    if not out.exists():
-        pytest.fail(f"scenario {name} wrote nothing (exit {done.returncode}): {done.stderr[-3000:]}")
-    result = json.loads(out.read_text(encoding="utf-8"))
-    assert "exception" not in result, result["exception"]
-    return result
+    """Run a scenario of ``rig_scenarios.py`` in its own process."""
+    return run_scenario(python, name, *args, tmp_path=tmp_path, script=SCENARIOS)
 
 
 def _python(version: str, blender_python: str) -> str | Path:

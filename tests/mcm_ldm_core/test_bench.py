@@ -43,8 +43,14 @@ def test_bench_reports_every_stage_backend_and_batch(tiny_onnx: Path, tmp_path: 
         assert latency["50"]["denoise"] > latency["10"]["denoise"]  # 5x the steps
         assert set(report["throughput_pairs_per_s"][label]) == {"1", "3"}
     assert report["onnx_speedup_vs_torch_cpu"] == pytest.approx(report["torch_cpu_e2e_s"] / report["onnx_cpu_e2e_s"])
+    peak = report["sampling_peak"]["onnx_cpu"]  # measured in the same run, on the same threads
+    assert peak["gflop_per_step"] > 0 and peak["gemm_peak_gflops"] > 0
+    assert peak["share_of_peak"] == pytest.approx(peak["gflops"] / peak["gemm_peak_gflops"])
+    cold = report["cold_start"]  # a fresh `mcm-ldm transfer` process, beside the warm in-process transfer
+    assert cold["cold_cli_s"] > cold["warm_s"] > 0
     printed = capsys.readouterr().out
     assert "onnx_cpu" in printed and "pairs/s" in printed and f"wrote {out}" in printed
+    assert "GEMM peak" in printed and "cold" in printed
 
 
 def test_batched_pairs_are_full_clips(tiny_onnx: Path) -> None:

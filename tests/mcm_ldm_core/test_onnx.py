@@ -271,3 +271,20 @@ def test_thread_plan_spins_only_on_idle_cores(monkeypatch, idle: float, asked: i
 
 def test_idle_cores_is_a_share_of_this_machine() -> None:
     assert 0.0 <= idle_cores() <= (os.cpu_count() or 1)
+
+
+def test_large_batches_run_in_chunks_with_the_same_result(tiny_half: Path, monkeypatch) -> None:
+    from mcm_ldm_core.runtime import onnx_backend
+
+    content = demo_walk(duration_s=8.0)  # several windows, both guidance halves: more rows than a chunk
+    session = StyleTransferSession(tiny_half, backend="onnx", device="cpu")
+    session.prepare(content, "elderly")
+    whole = session.run(seed=1, steps=3).joints
+    monkeypatch.setattr(onnx_backend, "MAX_BATCH_ROWS", 3)
+    calls = []
+    real_run = session.backend._sessions["denoiser"].run
+    monkeypatch.setattr(session.backend._sessions["denoiser"], "run", lambda out, feeds: calls.append(
+        len(next(iter(feeds.values())))) or real_run(out, feeds))  # fmt: skip
+    chunked = session.run(seed=1, steps=3).joints
+    assert calls and max(calls) <= 3
+    np.testing.assert_array_equal(chunked, whole)

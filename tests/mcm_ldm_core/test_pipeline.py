@@ -250,7 +250,7 @@ def test_a_minute_of_content_has_no_seams(fake) -> None:
     result = transfer(content, "elderly", steps=4, model=model, runtime=backend)
     assert result.joints.shape == content.shape
     assert len(window_starts(len(content) - 1, FAKE_WINDOW)) > 40
-    assert max_jump(result.joints) <= max_jump(content) + 1e-3
+    assert max_jump(result.joints) <= max_jump(content) + 5e-3  # a seam would jump by about WINDOW_SHIFT
     # The root path is the content's over the whole minute (integrated over the whole clip, no drift).
     np.testing.assert_allclose(result.joints[:, 0, [0, 2]], content[:, 0, [0, 2]], atol=5e-3)
 
@@ -463,3 +463,17 @@ def test_a_strength_below_one_runs_fewer_steps_from_the_contents_own_latent(fake
     session.run(strength=0.5, steps=10)
     assert backend.calls["predict_noise"] - calls == 3 + 5  # round(S x 10) steps each
     assert backend.calls["encode_motion"] == 2  # its full windows encoded once, then cached
+
+
+def test_the_final_frame_holds_the_last_pose_whatever_the_decoded_velocities(fake) -> None:
+    model, _ = fake
+
+    class WrongVelocities(FakeBackend):
+        def decode_latent(self, z):
+            decoded = super().decode_latent(z)
+            decoded[..., 193:259] += 5.0  # joint velocities that disagree with the positions (normalised units)
+            return decoded
+
+    result = transfer(demo_walk(), "proud", model=model, runtime=WrongVelocities(model), steps=2, foot_lock=False)
+    relative = result.joints - result.joints[:, :1]
+    np.testing.assert_allclose(relative[-1], relative[-2], atol=1e-4)

@@ -9,6 +9,7 @@ import pytest
 
 from mcm_ldm_core.cli import EXIT_USER_ERROR, main
 from mcm_ldm_core.demo_clip import demo_walk
+from mcm_ldm_core.model_files import write_manifest
 from retarget.bvh import read_bvh
 from tests.mcm_ldm_core.test_pipeline import make_tiny_model_folder
 
@@ -37,7 +38,9 @@ Frame Time: 0.033333
 
 @pytest.fixture(scope="module")
 def tiny_model(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    return make_tiny_model_folder(tmp_path_factory.mktemp("tiny_model"))
+    folder = make_tiny_model_folder(tmp_path_factory.mktemp("tiny_model"))
+    write_manifest(folder)  # an exported model folder has one (without it, loading warns)
+    return folder
 
 
 @pytest.fixture()

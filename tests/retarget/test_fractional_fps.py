@@ -44,7 +44,10 @@ def frame_time_line(path: Path) -> str:
     return next(line for line in path.read_text().splitlines() if line.startswith("Frame Time:"))
 
 
-@pytest.mark.parametrize(("nominal_fps", "frame_time_s"), FRACTIONAL_RATES, ids=[f"{r}fps" for r, _ in FRACTIONAL_RATES])
+RATE_IDS = [f"{rate}fps" for rate, _ in FRACTIONAL_RATES]
+
+
+@pytest.mark.parametrize(("nominal_fps", "frame_time_s"), FRACTIONAL_RATES, ids=RATE_IDS)
 def test_fractional_rate_keeps_frame_count_and_frame_time(tiny_model: Path, tmp_path: Path, nominal_fps: float,
                                                           frame_time_s: float) -> None:  # fmt: skip
     content_path, output_path = tmp_path / "content.bvh", tmp_path / "out.bvh"
