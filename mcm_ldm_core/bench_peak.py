@@ -9,6 +9,7 @@ and Gemm, with the shapes onnxruntime reports when it runs the graph on the step
 
 from __future__ import annotations
 
+import logging
 import time
 from pathlib import Path
 
@@ -89,7 +90,11 @@ def gemm_peak_gflops(threads: int, precision: str = "float32") -> float:
         with tempfile.TemporaryDirectory() as tmp:
             source, target = Path(tmp) / "peak.onnx", Path(tmp) / "peak_int8.onnx"
             onnx.save(model, str(source))
-            quantize_dynamic(str(source), str(target), weight_type=QuantType.QInt8)
+            logging.disable(logging.WARNING)  # its advice to pre-process a real model does not apply to one product
+            try:
+                quantize_dynamic(str(source), str(target), weight_type=QuantType.QInt8)
+            finally:
+                logging.disable(logging.NOTSET)
             data = target.read_bytes()
     session = ort.InferenceSession(data, session_options(threads, spin=True), providers=["CPUExecutionProvider"])
     a = np.random.default_rng(1).standard_normal((size, size)).astype(np.float32)
