@@ -38,6 +38,7 @@ from .retarget import (
     _spans_plane,
     _wahba,
     from_smpl22,
+    local_pose,
     to_smpl22,
 )
 
@@ -184,23 +185,7 @@ def from_canonical_smpl22(
     segments = segment_rotations(joints_m, CANONICAL_REST_M, content)  # (T, 22, 4)
 
     world = _solve_world(rig, indices, steps, segments, ref_pose, base_rot, base_world, base_joints)
-    parents_world = np.concatenate(
-        [np.broadcast_to(rig.rig_to_yup, (num_frames, 1, 4)), world], axis=1
-    )[:, np.asarray(rig.parents) + 1]  # (T, J, 4): each joint's parent, the rig's frame for roots
-    local_rot = quaternion.make_continuous(quaternion.normalize(quaternion.qmul(quaternion.qinv(parents_world), world)))
-
-    # Root translation: place the pelvis bone at the SMPL root, scaled to the rig's size.
-    local_trans = base_trans.copy()
-    pelvis = int(indices[0])
-    pelvis_target = rig.from_yup_m(joints_m[:, 0] / _scale_to_smpl(ref_pose))
-    parent = rig.parents[pelvis]
-    if parent < 0:
-        local_trans[:, pelvis] = pelvis_target
-    else:
-        positions, world_rig = rig.forward_kinematics(local_rot, local_trans)
-        offset = pelvis_target - positions[:, parent]
-        local_trans[:, pelvis] = quaternion.qrot(quaternion.qinv(world_rig[:, parent]), offset)
-    return local_rot, local_trans
+    return local_pose(rig, world, base_trans, int(indices[0]), joints_m[:, 0] / _scale_to_smpl(ref_pose))
 
 
 def _solve_world(

@@ -325,16 +325,22 @@ def from_smpl22(
             current = quaternion.qrot(start[:, ks], local_vectors[:, bones])  # (T, n1, 3)
             world[:, js] = quaternion.qmul(quaternion.qbetween(current, directions[:, bones]), start[:, ks])
 
+    return local_pose(rig, world, base_trans, int(indices[0]), joints_m[:, 0] * scale_to_rig)
+
+
+def local_pose(rig: Rig, world: np.ndarray, base_trans: np.ndarray, pelvis: int, pelvis_m: np.ndarray
+               ) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
+    """Solved world rotations (T, J, 4) (joint frame -> our world) -> the rig's local rotations (T, J, 4), and
+    ``base_trans`` (T, J, 3) with the pelvis joint's translation set so that it stands at ``pelvis_m`` (T, 3)
+    (our frame, metres, already at the rig's size)."""
+    num_frames = len(world)
     parents_world = np.concatenate(
         [np.broadcast_to(rig.rig_to_yup, (num_frames, 1, 4)), world], axis=1
     )[:, np.asarray(rig.parents) + 1]  # (T, J, 4): each joint's parent, the rig's frame for roots
     local_rot = quaternion.qmul(quaternion.qinv(parents_world), world)
     local_rot = quaternion.make_continuous(quaternion.normalize(local_rot))
-
-    # Root translation: place the pelvis bone at the SMPL root, scaled to the rig's size.
     local_trans = base_trans.copy()
-    pelvis = int(indices[0])
-    pelvis_target = rig.from_yup_m(joints_m[:, 0] * scale_to_rig)
+    pelvis_target = rig.from_yup_m(pelvis_m)
     parent = rig.parents[pelvis]
     if parent < 0:
         local_trans[:, pelvis] = pelvis_target
