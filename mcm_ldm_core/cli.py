@@ -29,7 +29,9 @@ def _add_data(subparsers: argparse._SubParsersAction) -> None:
     data = subparsers.add_parser("data", help="build and inspect the training data set")
     data_sub = data.add_subparsers(dest="data_command", required=True, metavar="{build}")
     build = data_sub.add_parser(
-        "build", help="convert the Bandai Namco archives to SMPL-22 joints and HumanML3D features at 20 fps"
+        "build",
+        help="convert the Bandai Namco archives (and other rigs' unlabelled motion) to SMPL-22 joints and "
+        "HumanML3D features at 20 fps",
     )
     build.add_argument("--source", type=Path, required=True,
                        help="folder with bandai-namco-*.tar.xz (or with extracted .bvh files)")  # fmt: skip
@@ -39,6 +41,9 @@ def _add_data(subparsers: argparse._SubParsersAction) -> None:
     build.add_argument("--skeleton", choices=SKELETONS, default="canonical",
                        help="retargeting convention: canonical (default: rotations relative to each rig's rest, "
                             "onto SMPL-22's canonical skeleton) or legacy (the rig's bone directions)")  # fmt: skip
+    build.add_argument("--no-motion", action="store_true",
+                       help="leave out the unlabelled motion archives of other rigs (cmu-31.tar.xz, "
+                            "cmu-cc-rig.tar.xz) found in --source; they are added by default")  # fmt: skip
     build.set_defaults(handler=_run_data_build)
 
 
@@ -47,7 +52,8 @@ def _run_data_build(args: argparse.Namespace) -> int:
 
     out_dir = args.out or default_dataset_dir()
     try:
-        build_dataset(args.source, out_dir, workers=args.workers, limit=args.limit, skeleton=args.skeleton)
+        build_dataset(args.source, out_dir, workers=args.workers, limit=args.limit, skeleton=args.skeleton,
+                      motion=not args.no_motion)
     except DatasetError as error:
         raise CommandError(str(error)) from None
     return 0

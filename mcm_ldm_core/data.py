@@ -1,11 +1,18 @@
-"""The training data set: Bandai Namco BVH clips -> SMPL-22 joints and HumanML3D features at 20 fps.
+"""The training data set: BVH clips -> SMPL-22 joints and HumanML3D features at 20 fps.
+
+Labelled clips: the Bandai Namco archives (content and style labels). Unlabelled *motion* clips: other studios'
+archives found beside them (`MOTION_ARCHIVES`: CMU motions on two rigs, free for research and commercial use), for
+the motion the VAE and the denoiser's self-reconstruction batches see; they carry no label, so the style encoder,
+pairing and the evaluation's classifiers never see them. Their validation split is held out by subject
+(`MOTION_VALIDATION_SUBJECTS`), so that the rig-family evaluation scores motion no network was trained on.
 
 Layout of a built data set folder::
 
-    index.json      {"version", "source", "clips": [ClipRecord...], "skipped": [{"name", "reason"}...]}
+    index.json      {"version", "source", "clips": [ClipRecord...], "motion_clips": [ClipRecord...],
+                     "skipped": [{"name", "reason"}...]}
     joints.npy      (sum of frames, 22, 3) float32, metres, every clip's joints one after another
     features.npy    (sum of frames - clips, 263) float32, every clip's features one after another
-    stats.npz       the normaliser (mean, std) fitted on the training split
+    stats.npz       the normaliser (mean, std) fitted on the training split (labelled and motion clips)
 """
 
 from __future__ import annotations
@@ -18,13 +25,13 @@ import tempfile
 import zlib
 from collections.abc import Iterator
 from concurrent.futures import ProcessPoolExecutor
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import numpy as np
 
 from retarget.bvh import BVHError, read_bvh
-from retarget.bvh_smpl import bvh_to_smpl22
+from retarget.bvh_smpl import bvh_to_smpl22, guess_units_to_m
 from retarget.mapping import JointMap, MappingError, detect_mapping
 from retarget.retarget import RetargetError
 
@@ -36,6 +43,11 @@ VALIDATION_PERIOD = 7  # one take in seven of each (content, style) pair with 2+
 MIN_FRAMES_20FPS = 2
 DEFAULT_SKELETON = "canonical"  # the retargeting convention of new data sets (retarget.canonical.SKELETONS)
 LEGACY_SKELETON = "legacy"  # data sets built before the key existed
+# Unlabelled motion archives (family -> file name in the source folder) and the subjects held out for validation
+# (CMU-31: subject 125, 7 clips; CC rig: subject 007, 12 clips). A file's subject is its name up to the first "_".
+MOTION_ARCHIVES = {"cmu31": "cmu-31.tar.xz", "cc": "cmu-cc-rig.tar.xz"}
+MOTION_VALIDATION_SUBJECTS = {"cmu31": ("125",), "cc": ("007",)}
+BANDAI_FAMILY = "bandai"
 _NAME_RE = re.compile(r"^dataset-(?P<part>\d+)_(?P<content>[a-z-]+)_(?P<style>[a-z-]+)_(?P<take>\d+)$")
 
 
@@ -56,6 +68,11 @@ class ClipRecord:
     split: str  # "train" or "val"
     joint_start: int
     feature_start: int
+    family: str = BANDAI_FAMILY  # the rig family: "bandai" (labelled) or a key of MOTION_ARCHIVES (content, style "")
+
+    @property
+    def labelled(self) -> bool:
+        return self.family == BANDAI_FAMILY
 
 
 def default_cache_dir() -> Path:
@@ -124,6 +141,23 @@ def find_clips(source: Path, raw_dir: Path) -> list[Path]:
     return clips
 
 
+def find_motion_clips(source: Path, raw_dir: Path) -> list[tuple[str, Path]]:
+    """(family, BVH path) of the unlabelled motion archives (`MOTION_ARCHIVES`) in the folder ``source``, extracted
+    into ``raw_dir``; none when ``source`` is not a folder or holds none of them."""
+    found = []
+    for family, name in MOTION_ARCHIVES.items():
+        archive = Path(source) / name
+        if archive.is_file():
+            extract_archive(archive, raw_dir)
+            found += [(family, p) for p in sorted((raw_dir / name.removesuffix(".tar.xz")).rglob("*.bvh"))]
+    return found
+
+
+def motion_split(family: str, bvh_path: Path) -> str:
+    """"val" for the held-out subjects of a motion family (`MOTION_VALIDATION_SUBJECTS`), else "train"."""
+    return "val" if bvh_path.stem.split("_")[0] in MOTION_VALIDATION_SUBJECTS[family] else "train"
+
+
 def _labels(bvh_path: Path) -> tuple[int, str, str, int]:
     """(part, content, style, take) from the clip's JSON labels and the part's cfg label files."""
     match = _NAME_RE.match(bvh_path.stem)
@@ -158,19 +192,21 @@ def assign_split(part: int, content: str, style: str, take_rank: int, num_takes:
 # ---------------------------------------------------------------------------------------------------------------
 
 
-def convert_clip(bvh_path: Path, joint_map: JointMap, skeleton: str = DEFAULT_SKELETON
+def convert_clip(bvh_path: Path, joint_map: JointMap | None, skeleton: str = DEFAULT_SKELETON
                  ) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
     """Joints (T, 22, 3) float32 in metres at 20 fps and features (T-1, 263) float32 of one BVH clip, put onto
-    SMPL-22 in the retargeting convention ``skeleton`` (``retarget.canonical.SKELETONS``)."""
+    SMPL-22 in the retargeting convention ``skeleton`` (``retarget.canonical.SKELETONS``). ``joint_map``: the
+    Bandai Namco files' (centimetres); None for another studio's clip (its own map detected, its units guessed)."""
     clip = read_bvh(bvh_path)
-    joints_m, _ = bvh_to_smpl22(clip, units_to_m=BVH_UNITS_TO_M, joint_map=joint_map, skeleton=skeleton)
+    units_to_m = BVH_UNITS_TO_M if joint_map is not None else guess_units_to_m(clip)
+    joints_m, _ = bvh_to_smpl22(clip, units_to_m=units_to_m, joint_map=joint_map, skeleton=skeleton)
     if len(joints_m) < MIN_FRAMES_20FPS:
         raise ValueError(f"only {len(joints_m)} frames at 20 fps (need {MIN_FRAMES_20FPS})")
     features = features_from_joints(joints_m)
     return joints_m.astype(np.float32), features.astype(np.float32)
 
 
-def _convert_job(job: tuple[Path, JointMap, str]) -> _Converted:
+def _convert_job(job: tuple[Path, JointMap | None, str]) -> _Converted:
     path, joint_map, skeleton = job
     try:
         joints, features = convert_clip(path, joint_map, skeleton)
@@ -182,7 +218,7 @@ def _convert_job(job: tuple[Path, JointMap, str]) -> _Converted:
 _Converted = tuple[Path, np.ndarray | None, np.ndarray | None, str]  # path, joints, features, reason skipped
 
 
-def _converted(jobs: list[tuple[Path, JointMap, str]], workers: int) -> Iterator[_Converted]:
+def _converted(jobs: list[tuple[Path, JointMap | None, str]], workers: int) -> Iterator[_Converted]:
     if workers <= 1:
         yield from map(_convert_job, jobs)
         return
@@ -197,11 +233,13 @@ def build_dataset(
     workers: int | None = None,
     limit: int | None = None,
     skeleton: str = DEFAULT_SKELETON,
+    motion: bool = True,
     progress: bool = True,
     log=print,
 ) -> dict:
     """Build the data set from ``source`` into ``out_dir``; returns the index. ``limit`` keeps the first N clips;
-    ``skeleton``: the retargeting convention (a model trains on a data set of its own ``skeleton``)."""
+    ``skeleton``: the retargeting convention (a model trains on a data set of its own ``skeleton``); ``motion``:
+    add the unlabelled motion archives found in ``source`` (`MOTION_ARCHIVES`; not with ``limit``)."""
     from tqdm import tqdm
 
     out_dir = Path(out_dir)
@@ -248,7 +286,27 @@ def build_dataset(
     if not records:
         raise DatasetError("no clip could be converted: " + "; ".join(s["reason"] for s in skipped[:3]))
 
-    train_features = [f for f, r in zip(feature_rows, records) if r.split == "train"] or feature_rows
+    motion_found = find_motion_clips(Path(source), default_cache_dir() / "raw") if motion and limit is None else []
+    family_of = {path: family for family, path in motion_found}
+    motion_jobs = [(path, None, skeleton) for _, path in motion_found]
+    motion_records: list[ClipRecord] = []
+    bar = tqdm(_converted(motion_jobs, workers), total=len(motion_jobs), desc="converting motion clips", unit="clip",
+               disable=not progress or not motion_jobs)  # fmt: skip
+    for path, joints, features, reason in bar:
+        if joints is None:
+            skipped.append({"name": path.stem, "reason": reason})
+            continue
+        family = family_of[path]
+        record = ClipRecord(path.stem, 0, "", "", 0, len(joints), motion_split(family, path), joint_start,
+                            feature_start, family)  # fmt: skip
+        motion_records.append(record)
+        joints_rows.append(joints)
+        feature_rows.append(features)
+        joint_start += len(joints)
+        feature_start += len(features)
+
+    all_records = records + motion_records
+    train_features = [f for f, r in zip(feature_rows, all_records) if r.split == "train"] or feature_rows
     normalizer = Normalizer.fit(np.concatenate(train_features))
     index = {
         "version": FORMAT_VERSION,
@@ -256,6 +314,7 @@ def build_dataset(
         "joint_map": json.loads(joint_map.to_json()),
         "skeleton": skeleton,
         "clips": [asdict(r) for r in records],
+        "motion_clips": [asdict(r) for r in motion_records],
         "skipped": skipped,
     }
     _write_atomically(out_dir, index, np.concatenate(joints_rows), np.concatenate(feature_rows), normalizer)
@@ -263,6 +322,12 @@ def build_dataset(
         log(f"skipped {entry['name']}: {entry['reason']}")
     num_val = sum(r.split == "val" for r in records)
     log(f"{len(records)} clips ({len(records) - num_val} train, {num_val} val), {len(skipped)} skipped -> {out_dir}")
+    for family in MOTION_ARCHIVES:
+        clips = [r for r in motion_records if r.family == family]
+        if clips:
+            val = sum(r.split == "val" for r in clips)
+            log(f"{family}: {len(clips)} unlabelled motion clips ({len(clips) - val} train, {val} val: subjects "
+                f"{', '.join(MOTION_VALIDATION_SUBJECTS[family])})")
     return index
 
 
@@ -302,6 +367,7 @@ class Dataset:
     features: np.ndarray
     normalizer: Normalizer
     skeleton: str = LEGACY_SKELETON  # the retargeting convention its clips were put onto SMPL-22 with
+    motion_clips: list[ClipRecord] = field(default_factory=list)  # unlabelled (other studios' rigs)
 
     @classmethod
     def load(cls, root: str | Path) -> Dataset:
@@ -318,7 +384,8 @@ class Dataset:
         joints = np.load(root / "joints.npy", mmap_mode="r")
         features = np.load(root / "features.npy", mmap_mode="r")
         skeleton = index.get("skeleton", LEGACY_SKELETON)
-        return cls(root, clips, joints, features, Normalizer.load(root / "stats.npz"), skeleton)
+        motion = [ClipRecord(**c) for c in index.get("motion_clips", [])]
+        return cls(root, clips, joints, features, Normalizer.load(root / "stats.npz"), skeleton, motion)
 
     def clip_joints(self, record: ClipRecord) -> np.ndarray:
         """(frames, 22, 3) metres at 20 fps."""
@@ -329,4 +396,9 @@ class Dataset:
         return np.asarray(self.features[record.feature_start : record.feature_start + record.frames - 1])
 
     def split(self, name: str) -> list[ClipRecord]:
+        """The labelled clips of split ``name``."""
         return [c for c in self.clips if c.split == name]
+
+    def motion_split(self, name: str) -> list[ClipRecord]:
+        """The unlabelled motion clips of split ``name``."""
+        return [c for c in self.motion_clips if c.split == name]

@@ -18,8 +18,8 @@ from retarget import quaternion as quat
 from retarget import smpl22
 
 from .footlock import two_bone_ik
+from .motion import FPS, gaussian_smooth
 
-FPS = 20
 DURATION_S = 4.0
 
 CYCLE_S = 1.1  # one gait cycle (two steps)
@@ -58,11 +58,6 @@ _Y = np.array([0.0, 1.0, 0.0])
 _Z = np.array([0.0, 0.0, 1.0])
 
 
-def _unit(v) -> np.ndarray:
-    v = np.asarray(v, dtype=np.float64)
-    return v / np.linalg.norm(v, axis=-1, keepdims=True)
-
-
 def _rotation(axis: np.ndarray, angle: np.ndarray) -> np.ndarray:
     """Quaternions (T, 4) of ``angle (T,)`` radians about a fixed ``axis (3,)``."""
     return quat.from_axis_angle(np.broadcast_to(axis, (len(angle), 3)), angle)
@@ -71,14 +66,6 @@ def _rotation(axis: np.ndarray, angle: np.ndarray) -> np.ndarray:
 def _smoothstep(x: np.ndarray) -> np.ndarray:
     x = np.clip(x, 0.0, 1.0)
     return x * x * (3.0 - 2.0 * x)
-
-
-def _gaussian_smooth(x: np.ndarray, sigma_frames: float) -> np.ndarray:
-    radius = int(4 * sigma_frames + 0.5)
-    offsets = np.arange(-radius, radius + 1)
-    kernel = np.exp(-0.5 * (offsets / sigma_frames) ** 2)
-    kernel /= kernel.sum()
-    return np.convolve(np.pad(x, radius, mode="edge"), kernel, mode="valid")
 
 
 def _foot_direction(pitch: np.ndarray, side: float) -> np.ndarray:
@@ -149,7 +136,7 @@ def demo_walk(duration_s: float = DURATION_S, fps: float = FPS) -> np.ndarray:
     heights = []
     for side, (hip_name, knee_name, ankle_name) in ((1.0, ("left_hip", "left_knee", "left_ankle")),
                                                     (-1.0, ("right_hip", "right_knee", "right_ankle"))):  # fmt: skip
-        hip_offset = quat.qrot(pelvis_rotation, _unit(_HIP_DIRECTION) * [side, 1, 1] * lengths[index[hip_name]])
+        hip_offset = quat.qrot(pelvis_rotation, quat.unit(_HIP_DIRECTION) * [side, 1, 1] * lengths[index[hip_name]])
         reach = LEG_REACH * (lengths[index[knee_name]] + lengths[index[ankle_name]])
         ankle = feet[side][0]
         horizontal = np.hypot(pelvis_xz[:, 0] + hip_offset[:, 0] - ankle[:, 0],
@@ -157,21 +144,21 @@ def demo_walk(duration_s: float = DURATION_S, fps: float = FPS) -> np.ndarray:
         heights.append(ankle[:, 1] + np.sqrt(np.maximum(reach**2 - horizontal**2, 0.0)) - hip_offset[:, 1])
     limit = np.minimum(*heights)
     capped = np.minimum(limit, limit.min() + PELVIS_BOB_M)
-    pelvis_y = np.minimum(_gaussian_smooth(capped, PELVIS_SMOOTH_S * fps), limit)
+    pelvis_y = np.minimum(gaussian_smooth(capped, PELVIS_SMOOTH_S * fps), limit)
     joints[:, 0] = np.stack([pelvis_xz[:, 0], pelvis_y, pelvis_xz[:, 1]], axis=-1)
 
     def place(joint: int, parent: int, direction: np.ndarray) -> None:
-        joints[:, joint] = joints[:, parent] + _unit(direction) * lengths[joint]
+        joints[:, joint] = joints[:, parent] + quat.unit(direction) * lengths[joint]
 
     # Spine, neck, head: the pelvis rotation fading into a counter-rotation, leaning forward.
     lean = _rotation(_X, np.full(num_frames, TORSO_LEAN))
     chest_rotation = pelvis_rotation
     for joint, share in zip((3, 6, 9), SPINE_COUNTER):
         chest_rotation = quat.qmul(_rotation(_Y, share * pelvis_yaw), lean)
-        place(joint, smpl22.PARENTS[joint], quat.qrot(chest_rotation, _unit(_SPINE_DIRECTIONS[joint])))
+        place(joint, smpl22.PARENTS[joint], quat.qrot(chest_rotation, quat.unit(_SPINE_DIRECTIONS[joint])))
     head_rotation = lean  # the head keeps looking ahead
     for joint in (12, 15):
-        place(joint, smpl22.PARENTS[joint], quat.qrot(head_rotation, _unit(_SPINE_DIRECTIONS[joint])))
+        place(joint, smpl22.PARENTS[joint], quat.qrot(head_rotation, quat.unit(_SPINE_DIRECTIONS[joint])))
 
     # Arms: collars and shoulders ride on the chest; upper arms swing opposite to the legs.
     mirror = np.array([-1.0, 1.0, 1.0])
@@ -179,8 +166,8 @@ def demo_walk(duration_s: float = DURATION_S, fps: float = FPS) -> np.ndarray:
         flip = np.array([1.0, 1.0, 1.0]) if side > 0 else mirror
         collar, shoulder = index[f"{prefix}_collar"], index[f"{prefix}_shoulder"]
         elbow, wrist = index[f"{prefix}_elbow"], index[f"{prefix}_wrist"]
-        place(collar, 9, quat.qrot(chest_rotation, _unit(_COLLAR_DIRECTION) * flip))
-        place(shoulder, collar, quat.qrot(chest_rotation, _unit(_SHOULDER_DIRECTION) * flip))
+        place(collar, 9, quat.qrot(chest_rotation, quat.unit(_COLLAR_DIRECTION) * flip))
+        place(shoulder, collar, quat.qrot(chest_rotation, quat.unit(_SHOULDER_DIRECTION) * flip))
         swing = ARM_SWING * opposite_forward  # positive: the arm swings forward
         upper = np.stack([np.full(num_frames, side * _ARM_OUTWARD), -np.cos(swing), np.sin(swing)], axis=-1)
         place(elbow, shoulder, upper)
@@ -194,12 +181,12 @@ def demo_walk(duration_s: float = DURATION_S, fps: float = FPS) -> np.ndarray:
     for side, prefix in ((1.0, "left"), (-1.0, "right")):
         hip, knee = index[f"{prefix}_hip"], index[f"{prefix}_knee"]
         ankle, toe = index[f"{prefix}_ankle"], index[f"{prefix}_foot"]
-        place(hip, 0, quat.qrot(pelvis_rotation, _unit(_HIP_DIRECTION) * [side, 1, 1]))
+        place(hip, 0, quat.qrot(pelvis_rotation, quat.unit(_HIP_DIRECTION) * [side, 1, 1]))
         pole_knee = joints[:, hip] + forward * lengths[knee]  # a thigh pointing forward: the knee bends forward
         pole_ankle = pole_knee - _Y * lengths[ankle]
         planned_ankle, planned_toe = feet[side]
         knee_pos, ankle_pos = two_bone_ik(joints[:, hip], pole_knee, pole_ankle, planned_ankle, forward)
-        joints[:, knee] = joints[:, hip] + _unit(knee_pos - joints[:, hip]) * lengths[knee]
-        joints[:, ankle] = joints[:, knee] + _unit(ankle_pos - joints[:, knee]) * lengths[ankle]
-        joints[:, toe] = joints[:, ankle] + _unit(planned_toe - planned_ankle) * lengths[toe]
+        joints[:, knee] = joints[:, hip] + quat.unit(knee_pos - joints[:, hip]) * lengths[knee]
+        joints[:, ankle] = joints[:, knee] + quat.unit(ankle_pos - joints[:, knee]) * lengths[ankle]
+        joints[:, toe] = joints[:, ankle] + quat.unit(planned_toe - planned_ankle) * lengths[toe]
     return joints.astype(np.float32)

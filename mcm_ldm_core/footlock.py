@@ -21,9 +21,10 @@ from __future__ import annotations
 
 import numpy as np
 
-from retarget import smpl22
+from retarget import quaternion, smpl22
 
-FPS = 20
+from .motion import CONTACT_JOINTS, FPS
+
 BLEND_FRAMES = 3  # frames over which a pin fades in before and out after a contact run
 REST_HEIGHT_M = 0.01  # a run's frames this close to its lowest height rest on the floor: their mean is the pin
 # (full, release) heights above a run's lowest height: the pin holds fully up to the first, lets go at the second.
@@ -56,7 +57,6 @@ LEGS: tuple[tuple[tuple[int, int, int, int], tuple[int, int]], ...] = (
     ((1, 4, 7, 10), (0, 1)),
     ((2, 5, 8, 11), (2, 3)),
 )
-CONTACT_JOINTS = (7, 10, 8, 11)
 
 # Contact detection when no contacts are given: near the joint's own lowest height and nearly still.
 DETECT_HEIGHT_M = 0.05
@@ -100,10 +100,17 @@ def foot_skate_ratio(joints_m: np.ndarray, fps: float = FPS) -> float:
     a contact frame skates when the foot's horizontal speed over it exceeds 0.5 m/s and so does the 5-frame moving
     average of that speed. Both feet are pooled: skating contact frames / contact frames.
     """
-    joints = _check_joints(joints_m)
-    if len(joints) < 2:
+    return feet_skate_ratio(_check_joints(joints_m)[:, SKATE_FEET], fps)
+
+
+def feet_skate_ratio(feet_m: np.ndarray, fps: float = FPS) -> float:
+    """`foot_skate_ratio` of two toe joints' world positions ``feet_m`` (T, 2, 3) (metres, Y up, floor at y = 0):
+    a rig's own toes, say."""
+    feet = np.asarray(feet_m, dtype=np.float64)
+    if feet.ndim != 3 or feet.shape[1:] != (2, 3):
+        raise ValueError(f"feet_m must have shape (T, 2, 3), got {feet.shape}")
+    if len(feet) < 2:
         return 0.0
-    feet = joints[:, SKATE_FEET]  # (T, 2, 3)
     low = feet[..., 1] < SKATE_HEIGHT_M
     contact = low[:-1] & low[1:]  # (T-1, 2)
     speed = _horizontal_speed(feet, fps)  # (T-1, 2)
@@ -113,19 +120,21 @@ def foot_skate_ratio(joints_m: np.ndarray, fps: float = FPS) -> float:
     return float(skating.sum()) / contacts if contacts else 0.0
 
 
-def detect_contacts(joints_m: np.ndarray, fps: float = FPS) -> np.ndarray:
+def detect_contacts(joints_m: np.ndarray, fps: float = FPS, floor_y: float | None = None) -> np.ndarray:
     """Contacts ``(T, 4)`` bool (left ankle, left foot, right ankle, right foot) from positions alone.
 
-    A joint is in contact when it is within 5 cm of its own lowest height in the clip and its horizontal speed
-    (central differences) is below 0.5 m/s.
+    A joint is in contact when it is less than `DETECT_HEIGHT_M` (5 cm) above the floor and its horizontal speed
+    (central differences at ``fps``) is below `DETECT_SPEED_M_S` (0.5 m/s; a one-frame clip stands still). The
+    floor: ``floor_y`` (metres), or by default each joint's own lowest height in the clip.
     """
     joints = _check_joints(joints_m)
     feet = joints[:, list(CONTACT_JOINTS)]  # (T, 4, 3)
-    if len(feet) < 2:
-        return np.ones(feet.shape[:2], dtype=bool)
-    speed = np.linalg.norm(np.gradient(feet[..., [0, 2]], axis=0), axis=-1) * fps
-    near_floor = feet[..., 1] - feet[..., 1].min(axis=0) < DETECT_HEIGHT_M
-    return near_floor & (speed < DETECT_SPEED_M_S)
+    if len(feet) >= 2:
+        speed = np.linalg.norm(np.gradient(feet[..., [0, 2]], axis=0), axis=-1) * fps
+    else:
+        speed = np.zeros(feet.shape[:2])
+    floor = feet[..., 1].min(axis=0) if floor_y is None else floor_y
+    return (feet[..., 1] - floor < DETECT_HEIGHT_M) & (speed < DETECT_SPEED_M_S)
 
 
 def contact_runs(contact: np.ndarray) -> list[tuple[int, int]]:
@@ -246,13 +255,9 @@ def _limit_pass(out: np.ndarray, held: np.ndarray, max_step_m: float, step: int)
         end = t
 
 
-def _unit(v: np.ndarray) -> np.ndarray:
-    return v / np.maximum(np.linalg.norm(v, axis=-1, keepdims=True), _EPS)
-
-
 def _distance_to_line(points: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Distances ``(T,)`` of ``points (T, 3)`` from the lines through ``a`` and ``b`` (each ``(T, 3)``)."""
-    direction = _unit(b - a)
+    direction = quaternion.unit(b - a)
     offset = points - a
     return np.linalg.norm(offset - np.sum(offset * direction, axis=-1, keepdims=True) * direction, axis=-1)
 
@@ -271,12 +276,12 @@ def two_bone_ik(
     to_target = target - hip
     distance = np.linalg.norm(to_target, axis=-1)
     reach = np.clip(distance, np.abs(thigh - shin) + 1e-6, thigh + shin - 1e-6)
-    axis = _unit(np.where(distance[:, None] > _EPS, to_target, ankle - hip))
+    axis = quaternion.unit(np.where(distance[:, None] > _EPS, to_target, ankle - hip))
     bend = knee - hip
     bend = bend - np.sum(bend * axis, axis=-1, keepdims=True) * axis
     fallback = pole_fallback - np.sum(pole_fallback * axis, axis=-1, keepdims=True) * axis
     degenerate = np.linalg.norm(bend, axis=-1) < 1e-6
-    pole = _unit(np.where(degenerate[:, None], fallback, bend))
+    pole = quaternion.unit(np.where(degenerate[:, None], fallback, bend))
     cos_hip = np.clip((thigh**2 + reach**2 - shin**2) / (2.0 * thigh * reach), -1.0, 1.0)
     sin_hip = np.sqrt(1.0 - cos_hip**2)
     new_knee = hip + thigh[:, None] * (cos_hip[:, None] * axis + sin_hip[:, None] * pole)
@@ -321,7 +326,7 @@ def _solve_leg(joints: np.ndarray, leg: tuple[int, int, int, int], ankle_offset:
                                       joints[:, ankle] + ankle_offset + lift, forward)  # fmt: skip
     carried = new_ankle - joints[:, ankle] - lift
     wanted_toe = joints[:, toe] + toe_offset + lift + (1.0 - toe_weight[:, None]) * carried
-    direction = _unit(np.where(np.linalg.norm(wanted_toe - new_ankle, axis=-1, keepdims=True) > _EPS,
+    direction = quaternion.unit(np.where(np.linalg.norm(wanted_toe - new_ankle, axis=-1, keepdims=True) > _EPS,
                                wanted_toe - new_ankle, foot))  # fmt: skip
     new_toe = new_ankle + foot_length * direction
     # Turning the foot about the solved ankle must not push the toe through the floor (y = 0), nor lower than it
@@ -345,7 +350,7 @@ def lock_feet(joints_m: np.ndarray, contacts: np.ndarray | None = None, *, fps: 
         raise ValueError(f"contacts must have shape ({len(joints)}, 4), got {contacts.shape}")
     out = joints.copy()
     left_hip, right_hip = smpl22.JOINT_INDEX["left_hip"], smpl22.JOINT_INDEX["right_hip"]
-    forward = _unit(np.cross(joints[:, left_hip] - joints[:, right_hip], _UP))  # left = +X, up = +Y -> +Z
+    forward = quaternion.unit(np.cross(joints[:, left_hip] - joints[:, right_hip], _UP))  # left = +X, up = +Y -> +Z
     for (hip, knee, ankle, toe), (ankle_col, toe_col) in LEGS:
         ankle_offset, ankle_weight = pin_offsets(joints[:, ankle], contacts[:, ankle_col], ANKLE_HOLD_M, blend_frames)
         toe_offset, toe_weight = pin_offsets(joints[:, toe], contacts[:, toe_col], TOE_HOLD_M, blend_frames)

@@ -91,7 +91,6 @@ _LEG_JOINTS = (5, 8)
 
 _UP = np.array([0.0, 1.0, 0.0])
 _FORWARD = np.array([0.0, 0.0, 1.0])
-_EPS = 1e-9
 
 
 # ----------------------------------------------------------------------------------------------------------
@@ -132,24 +131,21 @@ def _check_features(feats: np.ndarray, name: str = "feats") -> np.ndarray:
 # Geometry helpers
 
 
-def _unit(v: np.ndarray) -> np.ndarray:
-    """Normalise vectors ``(..., 3)``; zero vectors stay zero."""
-    norm = np.linalg.norm(v, axis=-1, keepdims=True)
-    return v / np.maximum(norm, _EPS)
-
-
 def _yaw_to_face_z(across: np.ndarray) -> np.ndarray:
     """Yaw quaternions ``(..., 4)`` turning the facing ``cross(Y, across)`` of ``across (..., 3)`` onto +Z."""
-    forward = _unit(np.cross(_UP, _unit(across)))
+    forward = quat.unit(np.cross(_UP, quat.unit(across)))
     return quat.qbetween(forward, np.broadcast_to(_FORWARD, forward.shape))
 
 
-def _gaussian_smooth(x: np.ndarray, sigma: float) -> np.ndarray:
+def gaussian_smooth(x: np.ndarray, sigma_frames: float, truncate: float = 4.0) -> np.ndarray:
     """Gaussian filter along axis 0 of ``x (T, ...)``, like ``scipy.ndimage.gaussian_filter1d(x, sigma, axis=0,
-    mode='nearest')`` (truncate 4.0): radius ``int(4 sigma + 0.5)``, edges padded with the end values."""
-    radius = int(4.0 * sigma + 0.5)
+    mode='nearest', truncate=truncate)``: radius ``int(truncate sigma + 0.5)``, edges padded with the end values;
+    ``sigma_frames <= 0`` returns ``x`` unchanged. (scipy is not a dependency: Blender's Python has none.)"""
+    if sigma_frames <= 0:
+        return x
+    radius = int(truncate * sigma_frames + 0.5)
     offsets = np.arange(-radius, radius + 1, dtype=np.float64)
-    kernel = np.exp(-0.5 * (offsets / sigma) ** 2)
+    kernel = np.exp(-0.5 * (offsets / sigma_frames) ** 2)
     kernel /= kernel.sum()
     flat = x.reshape(len(x), -1)
     padded = np.pad(flat, ((radius, radius), (0, 0)), mode="edge")
@@ -182,8 +178,8 @@ def _feature_ik(joints_m: np.ndarray) -> np.ndarray:
     # HumanML3D unpacks [2, 1, 17, 16] as (l_hip, r_hip, sdr_r, sdr_l) here: hips left - right, shoulders
     # right - left (the opposite hip sign to the canonicalisation step).
     across = (joints_m[:, 1] - joints_m[:, 2]) + (joints_m[:, 17] - joints_m[:, 16])
-    forward = np.cross(_UP, _unit(across))
-    forward = _unit(_gaussian_smooth(forward, FORWARD_SMOOTH_SIGMA))
+    forward = np.cross(_UP, quat.unit(across))
+    forward = quat.unit(gaussian_smooth(forward, FORWARD_SMOOTH_SIGMA))
     root = quat.qbetween(forward, np.broadcast_to(_FORWARD, forward.shape))
     root[0] = (1.0, 0.0, 0.0, 0.0)
 

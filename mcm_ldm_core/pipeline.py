@@ -51,6 +51,7 @@ from .motion import (
     Placement,
     ROOT_YAW_VELOCITY,
     features_from_joints,
+    gaussian_smooth,
     joints_from_features,
 )
 from .runtime.backend import Backend, load_backend
@@ -62,6 +63,7 @@ CONTACT_PROBABILITY = 0.5  # a decoded contact dim above this counts as a contac
 # one latent token per 4 frames; on sampled latents the step between two tokens can show as a one-frame jump of a
 # hand or foot. Smoothing real clips this much moves their joints by 5.1 mm on average (the VAE's own error: 9 mm).
 DECODE_SMOOTHING_FRAMES = 1.25
+DECODE_SMOOTHING_TRUNCATE = 3.0  # the kernel ends at 3 sigma (4 frames each side)
 FLOOR_JOINTS = (10, 11)  # the toes: whose low heights define the floor when decoded bones get exact lengths
 FLOOR_PERCENTILE = 5.0
 
@@ -120,18 +122,6 @@ def blend_windows(windows: np.ndarray, starts: Sequence[int], num_rows: int) -> 
         total[start : start + window] += weights[:, None] * rows
         weight_sum[start : start + window] += weights[:, None]
     return (total / weight_sum)[:num_rows]
-
-
-def gaussian_smooth(rows: np.ndarray, sigma_frames: float) -> np.ndarray:
-    """Rows ``(R, F)`` smoothed along time by a Gaussian of ``sigma_frames`` (truncated at 3 sigma, ends padded by
-    repetition); ``sigma_frames <= 0`` returns them unchanged."""
-    if sigma_frames <= 0:
-        return rows
-    radius = int(np.ceil(3.0 * sigma_frames))
-    kernel = np.exp(-0.5 * (np.arange(-radius, radius + 1) / sigma_frames) ** 2)
-    kernel /= kernel.sum()
-    padded = np.concatenate([np.repeat(rows[:1], radius, axis=0), rows, np.repeat(rows[-1:], radius, axis=0)])
-    return sum(weight * padded[k : k + len(rows)] for k, weight in enumerate(kernel))
 
 
 def with_skeleton_lengths(joints_m: np.ndarray) -> np.ndarray:
@@ -402,7 +392,7 @@ class StyleTransferSession:
         assert content is not None
         decoded = self.model.normalizer.denormalize(self.backend.decode_latent(z0.astype(np.float32)))
         features = blend_windows(decoded, content.starts, len(content.features))
-        features = gaussian_smooth(features, DECODE_SMOOTHING_FRAMES).astype(np.float32)
+        features = gaussian_smooth(features, DECODE_SMOOTHING_FRAMES, DECODE_SMOOTHING_TRUNCATE).astype(np.float32)
         if trajectory == "keep":
             features[:, KEEP_TRAJECTORY_DIMS] = content.features[:, KEEP_TRAJECTORY_DIMS]
         joints = joints_from_features(features, with_final_frame=True)

@@ -29,18 +29,18 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from retarget.smpl22 import JOINT_NAMES, LEFT_FOOT_JOINTS, NUM_JOINTS, PARENTS, RIGHT_FOOT_JOINTS
+from retarget.resample import resample_linear
+from retarget.smpl22 import JOINT_NAMES, NUM_JOINTS, PARENTS
 
 from .files import write_atomically
+from .footlock import detect_contacts
+from .motion import CONTACT_JOINTS, FPS
 
 if TYPE_CHECKING:  # pragma: no cover
     from PIL import Image as PILImage
 
 __all__ = [
     "COLORS",
-    "CONTACT_HEIGHT_M",
-    "CONTACT_JOINTS",
-    "CONTACT_SPEED_M_S",
     "SUPPORTED_EXTENSIONS",
     "PreviewClip",
     "iter_frames",
@@ -53,17 +53,8 @@ __all__ = [
 SUPPORTED_EXTENSIONS = (".gif", ".mp4")
 INSTALL_HINT = "pip install 'mcm-ldm[preview]'"
 
-# Foot joints in the order of the contact columns: left ankle, left foot, right ankle, right foot.
-CONTACT_JOINTS: tuple[int, int, int, int] = (
-    LEFT_FOOT_JOINTS[0],
-    LEFT_FOOT_JOINTS[1],
-    RIGHT_FOOT_JOINTS[0],
-    RIGHT_FOOT_JOINTS[1],
-)
-# Rule used when a clip has no contacts: a foot joint touches the floor while its height is below
-# CONTACT_HEIGHT_M and its horizontal speed is below CONTACT_SPEED_M_S.
-CONTACT_HEIGHT_M = 0.05
-CONTACT_SPEED_M_S = 0.5
+# A clip without contacts gets `footlock.detect_contacts`'s, the floor at y = 0: a foot joint touches it while
+# below 5 cm and slower than 0.5 m/s horizontally.
 
 COLORS: dict[str, tuple[int, int, int]] = {
     "background": (250, 250, 247),
@@ -105,14 +96,14 @@ class PreviewClip:
     label: the title of its panel.
     joints_m: ``(T, 22, 3)`` SMPL-22 world joint positions in metres (Y up, floor at y = 0).
     contacts: ``(T, 4)`` foot contacts (left ankle, left foot, right ankle, right foot) as 0/1 or bool,
-        or None to derive them (height < 5 cm and horizontal speed < 0.5 m/s, see ``CONTACT_*``).
+        or None to derive them (height < 5 cm and horizontal speed < 0.5 m/s: `footlock.detect_contacts`).
     fps: frame rate of ``joints_m``.
     """
 
     label: str
     joints_m: np.ndarray
     contacts: np.ndarray | None = None
-    fps: float = 20.0
+    fps: float = FPS
 
     def __post_init__(self) -> None:
         _validate_clip(self, None)
@@ -161,22 +152,6 @@ def _validate_clip(clip: object, index: int | None) -> tuple[np.ndarray, np.ndar
     return joints, contacts, fps
 
 
-def _detect_contacts(joints_m: np.ndarray, fps: float) -> np.ndarray:
-    """Foot contacts ``(T, 4)`` bool for (left ankle, left foot, right ankle, right foot).
-
-    A foot joint is in contact while its height (y, floor at 0) is below ``CONTACT_HEIGHT_M`` (5 cm) and its
-    horizontal (x, z) speed, by central differences at the clip's own fps, is below ``CONTACT_SPEED_M_S``
-    (0.5 m/s). A single-frame clip has zero speed.
-    """
-    feet = joints_m[:, CONTACT_JOINTS, :]  # (T, 4, 3)
-    if feet.shape[0] >= 2:
-        velocity = np.gradient(feet[..., [0, 2]], axis=0) * fps
-        speed = np.linalg.norm(velocity, axis=-1)
-    else:
-        speed = np.zeros(feet.shape[:2])
-    return (feet[..., 1] < CONTACT_HEIGHT_M) & (speed < CONTACT_SPEED_M_S)
-
-
 def _check_render_args(clips: Sequence[PreviewClip], fps: float, size_px: int) -> list[tuple]:
     if isinstance(clips, PreviewClip):
         raise TypeError("clips must be a sequence of PreviewClip, not a single PreviewClip (wrap it in a list)")
@@ -220,7 +195,7 @@ def _prepare(checked: tuple, label: str, fps_out: float, n_out: int) -> _Prepare
     joints, contacts, fps = checked
     t_count = joints.shape[0]
     if contacts is None:
-        contacts = _detect_contacts(joints, fps)
+        contacts = detect_contacts(joints, fps, floor_y=0.0)
     # Camera follow point: centred moving average of the root's x, z at the clip's own fps, padded by odd
     # reflection at both ends so that straight-line constant-speed travel is followed exactly.
     root_xz = joints[:, 0, [0, 2]]
@@ -235,11 +210,8 @@ def _prepare(checked: tuple, label: str, fps_out: float, n_out: int) -> _Prepare
         follow_src = root_xz
     t_out = np.arange(n_out) / fps_out
     src = np.minimum(t_out * fps, t_count - 1)
-    i0 = np.floor(src).astype(np.int64)
-    i1 = np.minimum(i0 + 1, t_count - 1)
-    w = (src - i0)[:, None]
-    joints_out = joints[i0] * (1 - w[:, :, None]) + joints[i1] * w[:, :, None]
-    follow = follow_src[i0] * (1 - w) + follow_src[i1] * w
+    joints_out = resample_linear(joints, fps, fps_out, n_out)  # past the clip's end: its last frame
+    follow = resample_linear(follow_src, fps, fps_out, n_out)
     nearest = np.minimum(np.floor(src + 0.5).astype(np.int64), t_count - 1)
     return _Prepared(
         label=label,

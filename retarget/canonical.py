@@ -9,7 +9,8 @@ Rig -> canonical: for each SMPL segment a (a joint and its child bones) the rota
 pose: a least-squares fit (Wahba) of its child vectors for the pelvis and spine3; for one child, the rig joint's
 own rotation change W_r(t) W_r(ref)^-1 turned by the shortest arc so the bone points exactly where the rig's does
 (over unmapped twist or spine bones too), or the parent segment's Q without rotations. Then forward kinematics on
-the canonical skeleton: Y_b = Y_a + L_b Q_a c_b; the root path is scaled by the leg-length ratio.
+the canonical skeleton: Y_b = Y_a + L_b Q_a c_b; the root path is scaled by the leg-length ratio and lifted so
+that the toes stand on the rig's floor (`_floor_lift`).
 
 Canonical -> rig inverts it: the segment rotations of the given joints relative to `CANONICAL_REST_M`, twist
 from the content reference's own segment rotations (or inherited), become target directions Q_a (X_ref[b] -
@@ -88,6 +89,24 @@ def _scale_to_smpl(reference: RigReference) -> float:
     return SMPL_LEG_LENGTH_M / leg
 
 
+TOE_JOINTS = [10, 11]  # SMPL-22 left_foot, right_foot: the joints whose low heights are the floor
+FLOOR_PERCENTILE = 5.0  # the toes' "low height": this percentile over a motion's frames (both feet pooled)
+
+
+def _floor_lift(rig_toes_y_m: np.ndarray, canonical_toes_y_m: np.ndarray) -> np.ndarray:
+    """(3,) vertical offset that puts the canonical toes' low height (`FLOOR_PERCENTILE`) where the rig's toes have
+    theirs: ``rig_toes_y_m`` (T, 2) the rig's toe heights at SMPL's size, ``canonical_toes_y_m`` (T, 2) those of
+    the canonical skeleton whose root is the rig's root at SMPL's size.
+
+    The two skeletons hang the legs and feet differently below the pelvis (the canonical hips are 8.5 cm under
+    it, many rigs' are level with it; toe joints sit at the ball of the foot or at its tip), so the same pelvis
+    height puts the canonical feet under or above the rig's floor. A constant for the motion: the features (floor at
+    the clip's lowest joint) do not change, only where the motion stands; and the same rule both ways, so that
+    rig -> canonical -> rig and canonical -> rig -> canonical are exact."""
+    lift = np.percentile(rig_toes_y_m, FLOOR_PERCENTILE) - np.percentile(canonical_toes_y_m, FLOOR_PERCENTILE)
+    return np.array([0.0, float(lift), 0.0])
+
+
 def to_canonical_smpl22(
     world_positions: np.ndarray,
     world_rotations: np.ndarray | None,
@@ -132,7 +151,9 @@ def to_canonical_smpl22(
         world = resample_quaternions(quaternion.make_continuous(world), fps, out_fps)
         changes = _rig_changes(world, reference, indices)
     rotations = segment_rotations(joints, reference.joints, changes)
-    return canonical_fk(joints[:, 0] * _scale_to_smpl(reference), rotations)
+    scale = _scale_to_smpl(reference)
+    canonical = canonical_fk(joints[:, 0] * scale, rotations)
+    return canonical + _floor_lift(joints[:, TOE_JOINTS, 1] * scale, canonical[:, TOE_JOINTS, 1])
 
 
 def from_canonical_smpl22(
@@ -185,7 +206,11 @@ def from_canonical_smpl22(
     segments = segment_rotations(joints_m, CANONICAL_REST_M, content)  # (T, 22, 4)
 
     world = _solve_world(rig, indices, steps, segments, ref_pose, base_rot, base_world, base_joints)
-    return local_pose(rig, world, base_trans, int(indices[0]), joints_m[:, 0] / _scale_to_smpl(ref_pose))
+    pelvis, scale = int(indices[0]), _scale_to_smpl(ref_pose)
+    unlifted = local_pose(rig, world, base_trans, pelvis, joints_m[:, 0] / scale)  # the pelvis at the same height
+    rig_joints, _ = _smpl_joints_on_rig(rig.to_yup_m(rig.forward_kinematics(*unlifted)[0]), indices)
+    lift = _floor_lift(rig_joints[:, TOE_JOINTS, 1] * scale, joints_m[:, TOE_JOINTS, 1])
+    return local_pose(rig, world, base_trans, pelvis, (joints_m[:, 0] - lift) / scale)
 
 
 def _solve_world(

@@ -7,8 +7,12 @@ straight down, arms stretch sideways, and the feet point as a planted foot of th
 `derive_canonical_directions` re-derives the constants from the sample (tests do; the sample is not shipped).
 
 A rig's *reference pose* is the pose whose segment rotations count as zero: its rest pose (or a chosen frame).
-Rest poses with arms down, A-poses or bent legs are turned into a T-pose limb by limb
-(`POSE_CORRECTION_MIN_DEGREES`); smaller deviations are the rig's joint-placement conventions and stay.
+Its limbs (thighs, shins, upper arms, forearms) are always turned onto the T-pose's, limb by limb: a limb runs
+from joint centre to joint centre on every rig, so its direction is the motion, and an A-pose, arms down, bent or
+spread legs, or the few degrees by which a rest differs between the left and right side (measured: 9 degrees on
+the Bandai Namco right leg) must not stay in the motion as a constant offset. The other segments (hips, spine,
+collars, feet, head) keep their rest directions unless they are grossly off (`GROSS_CORRECTION_MIN_DEGREES`):
+there, small deviations are the rig's joint-placement conventions (where its toe or hip joints sit).
 """
 
 from __future__ import annotations
@@ -18,7 +22,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from . import quaternion, smpl22
-from .retarget import Rig, _mapped_indices, _smpl_joints_on_rig, _spans_plane, _wahba
+from .retarget import SMPL_FPS, Rig, _mapped_indices, _smpl_joints_on_rig, _spans_plane, _wahba
 from .mapping import JointMap
 
 # Unit rest direction of each SMPL-22 bone (row j: parent -> j) of the canonical T-pose, from
@@ -59,12 +63,12 @@ FOOT_BONES = (10, 11)
 LEFT_RIGHT_PAIRS = ((1, 2), (4, 5), (7, 8), (10, 11), (13, 14), (16, 17), (18, 19), (20, 21))
 MIDLINE_BONES = (3, 6, 9, 12, 15)
 FOOT_PLANTED_SPEED_M_S = 0.2  # a foot is planted while its ankle and toe move slower than this
-REFERENCE_FPS = 20.0
 
-# Limb bones (child joints: thighs, shins, upper arms, forearms) turned onto the canonical T-pose when the rig's
-# reference pose deviates by more than this: A-poses, arms down, bent or spread legs. Less is a convention.
+# Limb bones (child joints: thighs, shins, upper arms, forearms), always turned onto the canonical T-pose: where the
+# reference pose deviates by more than this (less is rounding in a rest that is already a T-pose).
 CORRECTED_BONES = (4, 5, 7, 8, 18, 19, 20, 21)  # in root-outward order
-POSE_CORRECTION_MIN_DEGREES = 15.0
+LIMB_CORRECTION_MIN_DEGREES = 0.5
+LEGS_STRAIGHT_MAX_DEGREES = 15.0  # a rest whose thighs are this close to straight down stands (T- or A-pose)
 # Any segment (torso clusters, collars, feet, head too) further than this from the canonical rest is turned onto
 # it first: rests that are no pose at all (BVH rests of rigs whose bones lie along their local axes: Bandai, CC).
 GROSS_CORRECTION_MIN_DEGREES = 45.0
@@ -89,12 +93,8 @@ def _heading_aligned_bones(joints: np.ndarray) -> np.ndarray:
     return quaternion.qrot(turn[:, None], bones)
 
 
-def _unit(v: np.ndarray) -> np.ndarray:
-    return v / np.maximum(np.linalg.norm(v, axis=-1, keepdims=True), _EPS)
-
-
 def derive_canonical_directions(
-    joints_m: np.ndarray, fps: float = REFERENCE_FPS, planted_speed_m_s: float = FOOT_PLANTED_SPEED_M_S
+    joints_m: np.ndarray, fps: float = SMPL_FPS, planted_speed_m_s: float = FOOT_PLANTED_SPEED_M_S
 ) -> np.ndarray:
     """The canonical unit bone directions (22, 3) from SMPL-22 joints (T, 22, 3) of a reference motion.
 
@@ -103,7 +103,7 @@ def derive_canonical_directions(
     the skeleton is symmetric. Legs point -Y, arms +-X.
     """
     joints_m = np.asarray(joints_m, dtype=np.float64)
-    units = _unit(_heading_aligned_bones(joints_m))
+    units = quaternion.unit(_heading_aligned_bones(joints_m))
     directions = np.zeros((smpl22.NUM_JOINTS, 3))
     for b in MEASURED_BONES:
         directions[b] = units[:, b].mean(axis=0)
@@ -121,7 +121,7 @@ def derive_canonical_directions(
         mean = 0.5 * (directions[left] + directions[right] * mirror)
         directions[left], directions[right] = mean, mean * mirror
     directions[list(MIDLINE_BONES), 0] = 0.0
-    directions[1:] = _unit(directions[1:])
+    directions[1:] = quaternion.unit(directions[1:])
     return directions
 
 
@@ -195,7 +195,7 @@ class RigReference:
 
 
 def _angle_deg(u: np.ndarray, v: np.ndarray) -> float:
-    cos = float(np.dot(_unit(u), _unit(v)))
+    cos = float(np.dot(quaternion.unit(u), quaternion.unit(v)))
     return float(np.degrees(np.arccos(np.clip(cos, -1.0, 1.0))))
 
 
@@ -218,7 +218,8 @@ def rig_reference(
 ) -> RigReference:
     """The reference pose from the rig's rest, or from one frame's world ``positions`` (J, 3) and ``rotations``
     (J, 4) (rig units and frame; rotations may be None), limbs turned onto the canonical T-pose where they
-    deviate by more than `POSE_CORRECTION_MIN_DEGREES` (root outwards, each turning its rig subtree)."""
+    deviate by more than `LIMB_CORRECTION_MIN_DEGREES`, other segments where they deviate by more than
+    `GROSS_CORRECTION_MIN_DEGREES` (root outwards, each turning its rig subtree)."""
     if positions is None:
         positions, rotations = rig.forward_kinematics(rig.rest_rotations[None], rig.rest_offsets[None])
         positions, rotations = positions[0], rotations[0]
@@ -245,7 +246,7 @@ def rig_reference(
         # past the pose threshold, every other segment past the gross one (a rest with bones along their local
         # axes is no pose at all).
         limbs = {smpl22.PARENTS[b]: b for b in CORRECTED_BONES}
-        passes = [(a, POSE_CORRECTION_MIN_DEGREES, limbs[a]) if a in limbs else (a, GROSS_CORRECTION_MIN_DEGREES)
+        passes = [(a, LIMB_CORRECTION_MIN_DEGREES, limbs[a]) if a in limbs else (a, GROSS_CORRECTION_MIN_DEGREES)
                   for level in smpl22._DEPTH_LEVELS for a in (int(j) for j in level) if CHILDREN[a]]  # fmt: skip
         for a, threshold, *only in passes:
             a = int(a)
@@ -307,14 +308,14 @@ def rest_pose_report(rig: Rig, joint_map: JointMap, positions: np.ndarray | None
     corrected = rig_reference(rig, indices, positions).corrections
     arms, legs = [], []
     for shoulder, elbow in ((16, 18), (17, 19)):
-        bone = _unit(raw[elbow] - raw[shoulder])
+        bone = quaternion.unit(raw[elbow] - raw[shoulder])
         arms.append(float(np.degrees(np.arcsin(np.clip(-bone[1], -1.0, 1.0)))))
     for hip, knee in ((1, 4), (2, 5)):
         legs.append(_angle_deg(raw[knee] - raw[hip], np.array([0.0, -1.0, 0.0])))
     mean_drop = float(np.mean(arms))
-    if max(abs(a) for a in arms) <= A_POSE_MIN_DEGREES and max(legs) <= POSE_CORRECTION_MIN_DEGREES:
+    if max(abs(a) for a in arms) <= A_POSE_MIN_DEGREES and max(legs) <= LEGS_STRAIGHT_MAX_DEGREES:
         kind = "T-pose"
-    elif A_POSE_MIN_DEGREES < mean_drop < 70.0 and max(legs) <= POSE_CORRECTION_MIN_DEGREES:
+    elif A_POSE_MIN_DEGREES < mean_drop < 70.0 and max(legs) <= LEGS_STRAIGHT_MAX_DEGREES:
         kind = "A-pose"
     else:
         kind = "other"

@@ -60,6 +60,12 @@ def cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return out
 
 
+def unit(v: np.ndarray, eps: float = 1e-9) -> np.ndarray:
+    """Vectors ``(..., 3)`` scaled to unit length; vectors shorter than ``eps`` become (nearly) zero, not NaN."""
+    v = np.asarray(v, dtype=np.float64)
+    return v / np.maximum(np.linalg.norm(v, axis=-1, keepdims=True), eps)
+
+
 def qinv(q: np.ndarray) -> np.ndarray:
     """Inverse of unit quaternions (the conjugate)."""
     q = np.asarray(q, dtype=np.float64)

@@ -7,11 +7,11 @@ the content's (DESIGN.md §6), at the model's default edit strength and at stren
 reconstruction error, the floor no transfer can go below. Cross-family style transfer: content from a family's
 clips, style from Bandai Namco validation clips; SRA by the style classifier.
 
-Families: ``bandai`` (validation clips of the data set), and every archive of `FAMILY_ARCHIVES` found in the data
-folder, converted onto SMPL-22 in the model's retargeting convention (CMU motions on the 31-joint CMU skeleton and
-on a Reallusion CC rig: none of them is in the training data). Clips are taken in name order, spread over their
-subjects, at most ``per_family`` of each; Blender-only families (Quaternius FBX, Rigify) are scored by the add-on's
-tests, not here.
+Families: ``bandai`` (validation clips of the data set), and every archive of `data.MOTION_ARCHIVES` found in the
+data folder, converted onto SMPL-22 in the model's retargeting convention (CMU motions on the 31-joint CMU skeleton
+and on a Reallusion CC rig): only their held-out subjects (`data.MOTION_VALIDATION_SUBJECTS`), which the data set
+keeps out of training. Clips are taken in name order, spread over the files, at most ``per_family`` of each;
+Blender-only families (Quaternius FBX, Rigify) are scored by the add-on's tests, not here.
 """
 
 from __future__ import annotations
@@ -27,8 +27,8 @@ from retarget.bvh_smpl import bvh_to_smpl22, guess_units_to_m
 from retarget.mapping import MappingError
 from retarget.retarget import RetargetError
 
-from ..data import default_cache_dir, extract_archive
-from ..motion import FOOT_CONTACTS, features_from_joints
+from ..data import MOTION_ARCHIVES, default_cache_dir, find_motion_clips, motion_split
+from ..motion import FOOT_CONTACTS, FPS, features_from_joints
 from ..options import SamplingOptions
 from ..pipeline import StyleTransferSession
 from .clips import ClipSource, EvalClip
@@ -36,11 +36,9 @@ from .evaluator import canonical_joints
 from .metrics import accuracy
 from .networks_io import MotionClassifiers
 
-FAMILY_ARCHIVES = {"cmu31": "cmu-31.tar.xz", "cc": "cmu-cc-rig.tar.xz"}
 WRIST_JOINTS = (20, 21)
 FOOT_JOINTS = (7, 8, 10, 11)
 MAX_CLIP_SECONDS = 20.0  # longer clips are cut (their first seconds): self-transfer speaks of the motion, not length
-FAMILY_FPS = 20.0
 
 
 @dataclass(frozen=True)
@@ -51,15 +49,12 @@ class FamilyClip:
 
 
 def archive_clips(source: Path, family: str, skeleton: str, limit: int) -> list[FamilyClip]:
-    """Up to ``limit`` clips of a family's archive in ``source`` (none when it is absent), spread over its files in
-    name order, each cut to `MAX_CLIP_SECONDS`; files that cannot be read or mapped are left out."""
-    archive = Path(source) / FAMILY_ARCHIVES[family]
-    if not archive.exists():
+    """Up to ``limit`` held-out clips of a family's archive in ``source`` (none when it is absent), spread over its
+    files in name order, each cut to `MAX_CLIP_SECONDS`; files that cannot be read or mapped are left out."""
+    paths = [p for f, p in find_motion_clips(Path(source), default_cache_dir() / "raw")
+             if f == family and motion_split(f, p) == "val"]  # fmt: skip
+    if not paths:
         return []
-    raw = default_cache_dir() / "raw"
-    extract_archive(archive, raw)
-    root = raw / archive.name.removesuffix(".tar.xz")
-    paths = sorted(root.rglob("*.bvh"))
     picked = [paths[int(k)] for k in np.unique(np.linspace(0, len(paths) - 1, min(limit, len(paths))).round())]
     clips = []
     for path in picked:
@@ -68,7 +63,7 @@ def archive_clips(source: Path, family: str, skeleton: str, limit: int) -> list[
             joints, _ = bvh_to_smpl22(clip, units_to_m=guess_units_to_m(clip), skeleton=skeleton)
         except (BVHError, MappingError, RetargetError, ValueError):
             continue
-        joints = joints[: int(MAX_CLIP_SECONDS * FAMILY_FPS)]
+        joints = joints[: int(MAX_CLIP_SECONDS * FPS)]
         clips.append(FamilyClip(family, path.stem, features_from_joints(joints.astype(np.float32))))
     return clips
 
@@ -77,7 +72,7 @@ def bandai_clips(clips: ClipSource, split: str, limit: int) -> list[FamilyClip]:
     """Up to ``limit`` clips of the data set's ``split``, spread over it in name order."""
     chosen = sorted((c for c in clips.clips if c.split == split), key=lambda c: c.name)
     picked = [chosen[int(k)] for k in np.unique(np.linspace(0, len(chosen) - 1, min(limit, len(chosen))).round())]
-    return [FamilyClip("bandai", c.name, clips.features(c)[: int(MAX_CLIP_SECONDS * FAMILY_FPS)]) for c in picked]
+    return [FamilyClip("bandai", c.name, clips.features(c)[: int(MAX_CLIP_SECONDS * FPS)]) for c in picked]
 
 
 def _root_relative(joints_m: np.ndarray) -> np.ndarray:
@@ -132,7 +127,7 @@ def evaluate_families(session: StyleTransferSession, clips: ClipSource, classifi
     defaults = session.options
     strengths = sorted({defaults.strength, 1.0})
     families = {"bandai": bandai_clips(clips, split, per_family)}
-    for family in FAMILY_ARCHIVES:
+    for family in MOTION_ARCHIVES:
         found = archive_clips(source, family, skeleton, per_family) if source is not None else []
         if found:
             families[family] = found

@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..footlock import SKATE_FEET, SKATE_HEIGHT_M, foot_skate_ratio
+from ..footlock import SKATE_FEET, SKATE_HEIGHT_M, feet_skate_ratio, foot_skate_ratio
 from ..motion import NUM_JOINTS
 
 M_TO_CM = 100.0
@@ -21,6 +21,8 @@ M_TO_CM = 100.0
 __all__ = [
     "accuracy",
     "foot_contact_share",
+    "feet_contact_share",
+    "feet_skate_ratio",
     "foot_skate_ratio",
     "foot_sliding_factor",
     "frechet_distance",
@@ -77,8 +79,12 @@ def _floor_contacts(joints_m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Feet 10 and 11 ``(T, 2, 3)`` and their floor contacts ``(T-1, 2)``: below 5 cm in both frames (the skate
     metric's contact frames)."""
     feet = _joints(joints_m, "joints")[:, list(SKATE_FEET)]  # (T, 2, 3)
-    low = feet[..., 1] < SKATE_HEIGHT_M
-    return feet, low[:-1] & low[1:]
+    return feet, _feet_contacts(feet)
+
+
+def _feet_contacts(feet_m: np.ndarray) -> np.ndarray:
+    low = feet_m[..., 1] < SKATE_HEIGHT_M
+    return low[:-1] & low[1:]
 
 
 def foot_contact_share(joints_m: np.ndarray) -> float:
@@ -86,6 +92,12 @@ def foot_contact_share(joints_m: np.ndarray) -> float:
     definition: the skate ratio's denominator. A foot that never touches the floor cannot skate; this says how
     much of the motion the skate ratio judges (real walks: about 0.7)."""
     _, contact = _floor_contacts(joints_m)
+    return float(contact.mean()) if contact.size else 0.0
+
+
+def feet_contact_share(feet_m: np.ndarray) -> float:
+    """`foot_contact_share` of two toe joints' world positions ``feet_m`` (T, 2, 3) (metres, Y up, floor at 0)."""
+    contact = _feet_contacts(np.asarray(feet_m, dtype=np.float64))
     return float(contact.mean()) if contact.size else 0.0
 
 

@@ -24,6 +24,9 @@ from . import TrainingError
 
 STAGE_NAMES = ("vae", "style", "ldm", "distill", "classifier", "baseline")
 EVAL_STAGE_NAMES = ("classifier", "baseline")  # trained with an evaluation configuration
+# Stages whose batches include the data set's unlabelled motion clips (the VAE's windows, the denoiser's
+# self-reconstruction rows); the others learn from labels.
+MOTION_STAGES = ("vae", "ldm", "distill")
 TINY_CLIPS = 24  # the first training clips: on the Bandai Namco data, two part-1 contents in all their styles
 TINY_CONFIG = "tiny"
 DISTILL_CONFIG = "distill"  # the distill stage's default configuration (a student of the shipped model)
@@ -144,6 +147,8 @@ def train(
             f"{cfg.name!r} trains on {cfg.skeleton!r}: rebuild it with `mcm-ldm data build --skeleton {cfg.skeleton}`"
         )
     train_clips, val_clips = dataset.split("train"), dataset.split("val")
+    if stage in MOTION_STAGES and not tiny:  # other rigs' unlabelled motion: for reconstruction, not for labels
+        train_clips, val_clips = train_clips + dataset.motion_split("train"), val_clips + dataset.motion_split("val")
     if stage == "classifier" and cfg.classifier.part:
         part = cfg.classifier.part
         train_clips, val_clips = [c for c in train_clips if c.part == part], [c for c in val_clips if c.part == part]

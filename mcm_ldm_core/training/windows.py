@@ -6,6 +6,10 @@ crops; a shorter clip is padded by repeating its last row (many part-1 clips are
 Labels: the two parts of the data set name some styles differently; :data:`STYLE_ALIASES` merges the obvious
 ones, every other style and every content keeps its name (``walk`` and ``run`` are shared by both parts).
 
+Unlabelled motion clips (other rigs' motion, ``ClipRecord.labelled`` False) may be among the clips: their style
+and content ids are -1, each is a group of its own (one motion each), and they are never drawn for pairing or for
+style batches, only by `ClipWindows.balanced_clips` (the VAE's batches, the denoiser's self-reconstruction rows).
+
 Sampling is balanced over (part, content, style) groups: a group is drawn with probability proportional to
 ``size ** GROUP_WEIGHT_POWER``, then a clip uniformly inside it. With the power 0.5 the one-take groups of part 1
 (about 150 groups of 1 clip) are drawn about a quarter of the time instead of 6 % (proportional to clips) or
@@ -38,6 +42,9 @@ def style_label(style: str) -> str:
 
 
 def group_key(clip: ClipRecord) -> GroupKey:
+    """(part, content, merged style); an unlabelled clip's own group: (0, family/name, "")."""
+    if not clip.labelled:
+        return (0, f"{clip.family}/{clip.name}", "")
     return (clip.part, clip.content, style_label(clip.style))
 
 
@@ -50,7 +57,16 @@ class Labels:
 
     @classmethod
     def of(cls, clips: Sequence[ClipRecord]) -> Labels:
-        return cls(tuple(sorted({style_label(c.style) for c in clips})), tuple(sorted({c.content for c in clips})))
+        """The vocabularies of the labelled clips among ``clips``."""
+        labelled = [c for c in clips if c.labelled]
+        styles = sorted({style_label(c.style) for c in labelled})
+        return cls(tuple(styles), tuple(sorted({c.content for c in labelled})))
+
+    def style_id(self, clip: ClipRecord) -> int:
+        return self.styles.index(style_label(clip.style)) if clip.labelled else -1
+
+    def content_id(self, clip: ClipRecord) -> int:
+        return self.contents.index(clip.content) if clip.labelled else -1
 
 
 def crop(rows: np.ndarray, start: int, window: int) -> np.ndarray:
@@ -85,8 +101,8 @@ class ClipWindows:
         self.features = [np.ascontiguousarray(f, dtype=np.float32) for f in features]
         self.window = window
         self.labels = labels
-        self.style_ids = np.array([labels.styles.index(style_label(c.style)) for c in self.clips], dtype=np.int64)
-        self.content_ids = np.array([labels.contents.index(c.content) for c in self.clips], dtype=np.int64)
+        self.style_ids = np.array([labels.style_id(c) for c in self.clips], dtype=np.int64)  # -1: unlabelled
+        self.content_ids = np.array([labels.content_id(c) for c in self.clips], dtype=np.int64)
 
         groups: dict[GroupKey, list[int]] = {}
         for i, clip in enumerate(self.clips):
@@ -94,6 +110,8 @@ class ClipWindows:
         self.groups = {key: np.array(members) for key, members in sorted(groups.items())}
         self._group_keys = list(self.groups)
         self._group_p = _group_probabilities([len(self.groups[k]) for k in self._group_keys])
+        self._labelled_keys = [k for k in self._group_keys if k[2]]
+        self._labelled_p = _group_probabilities([len(self.groups[k]) for k in self._labelled_keys])
 
         # Pairing targets: groups (p, C, S) whose content C also exists in the neutral style in part p.
         self._pair_keys = [k for k in self._group_keys if (k[0], k[1], NEUTRAL_STYLE) in self.groups]
@@ -102,7 +120,8 @@ class ClipWindows:
         # Style batches: for each style, its (part, content) cells.
         self.cells_of_style: dict[int, list[GroupKey]] = {}
         for key in self._group_keys:
-            self.cells_of_style.setdefault(labels.styles.index(key[2]), []).append(key)
+            if key[2]:  # labelled
+                self.cells_of_style.setdefault(labels.styles.index(key[2]), []).append(key)
         self.clips_of_style = {s: np.flatnonzero(self.style_ids == s) for s in self.cells_of_style}
 
     @classmethod
@@ -176,7 +195,7 @@ class ClipWindows:
         ``batch_size // clips_per_style`` distinct styles (at least 2, at most all), drawn uniformly over styles;
         each gets an equal share of the batch, its clips from distinct (part, content) cells as far as the style
         has them (then cells repeat), so that same-style pairs differ in content and same-content pairs differ in
-        style. Any remainder of the batch is filled with balanced clips.
+        style. Any remainder of the batch is filled with balanced labelled clips.
         """
         styles = sorted(self.cells_of_style)
         num_styles = min(len(styles), max(2, batch_size // clips_per_style))
@@ -189,7 +208,8 @@ class ClipWindows:
             picks += [self._clip_of(cells[c], rng) for c in order[:per_style]]
         rest = batch_size - len(picks)
         if rest > 0:
-            picks += list(self.balanced_clips(rng, rest))
+            groups = rng.choice(len(self._labelled_keys), size=rest, p=self._labelled_p)
+            picks += [self._clip_of(self._labelled_keys[g], rng) for g in groups]
         return np.array(picks, dtype=np.int64)
 
 

@@ -82,6 +82,7 @@ def _register_repo_addon() -> None:
 def scenario_transfer(out: dict, content: str, style: str, backend: str = "auto") -> None:
     """Import two real BVHs, run the operator from a script, and read the result back from the scene."""
     import bpy
+    import numpy as np
 
     _register_repo_addon()
     walker = _import_bvh(content, "walk", scale=0.01)
@@ -126,21 +127,20 @@ def scenario_transfer(out: dict, content: str, style: str, backend: str = "auto"
     result_feet = _feet_world_m(walker, action, feet, 1.0)
     out["travel_content_m"] = float(abs(content_feet[-1, 0, [0, 2]] - content_feet[0, 0, [0, 2]]).sum())
     out["travel_result_m"] = float(abs(result_feet[-1, 0, [0, 2]] - result_feet[0, 0, [0, 2]]).sum())
-    # Foot skate where DESIGN.md §6 defines it (SMPL-22 toes at 20 fps): both actions read back from the evaluated
-    # armature through the add-on's reading path. At the rig's own toe bones, which rest a few cm up, almost no
-    # frame would count as contact at all.
-    from addon import job
-    from mcm_ldm_core.evaluation.metrics import foot_contact_share, foot_skate_ratio
+    # Foot skate (DESIGN.md §6's rule) at the rig's own toe joints, as the animator sees them: both actions played
+    # on the evaluated armature, heights above the content's lowest toe (the toe joints rest a few cm up), at the
+    # scene's frame rate. Not through an SMPL-22 reading: that would judge the reading's skeleton, not the rig.
+    from mcm_ldm_core.evaluation.metrics import feet_contact_share, feet_skate_ratio
 
+    scene_fps = bpy.context.scene.render.fps / bpy.context.scene.render.fps_base
+    floor_m = content_feet[..., 1].min()
+    for label, feet_m in (("content", content_feet), ("result", result_feet)):
+        on_floor = feet_m - np.array([0.0, floor_m, 0.0])
+        out[f"skate_{label}"] = feet_skate_ratio(on_floor, scene_fps)
+        out[f"contact_{label}"] = feet_contact_share(on_floor)
     from mcm_ldm_core.model_files import ModelFolder
 
     skeleton = ModelFolder.load(None).config.skeleton
-    # The rig's own feet are measured through the legacy reading (its joint positions, lengths made SMPL's): the
-    # canonical one puts the toes where SMPL-22's canonical foot would be, which is not where this rig's toes are.
-    for label, measured in (("content", bpy.data.actions["walk"]), ("result", action)):
-        joints = job.smpl22_joints(bpy.context, walker, measured, label, "legacy")[3]
-        out[f"skate_{label}"] = foot_skate_ratio(joints)
-        out[f"contact_{label}"] = foot_contact_share(joints)
     # The same transfer through the numpy path (retarget's BVH I/O, no Blender): the add-on's rig I/O adds nothing.
     from mcm_ldm_core.pipeline import transfer
     from retarget.bvh import read_bvh
@@ -154,7 +154,10 @@ def scenario_transfer(out: dict, content: str, style: str, backend: str = "auto"
     name, precision = BACKEND_CHOICES[backend]
     reference = transfer(content_joints, style_joints, backend=name, precision=precision)
     on_rig = smpl22_to_bvh(reference.joints, clip, units_to_m=0.01, joint_map=joint_map, skeleton=skeleton)
-    out["skate_numpy_path"] = foot_skate_ratio(bvh_to_smpl22(on_rig, units_to_m=0.01, joint_map=joint_map)[0])
+    toes = [clip.skeleton.names.index(b) for b in feet]
+    numpy_feet_m = on_rig.world_positions()[:, toes] * 0.01  # the BVH is Y up, in cm
+    numpy_floor_m = (clip.world_positions()[:, toes, 1] * 0.01).min()
+    out["skate_numpy_path"] = feet_skate_ratio(numpy_feet_m - np.array([0.0, numpy_floor_m, 0.0]), clip.fps)
     # A live-guidance update rewrites the same action in place.
     ANIMDATA.assign(walker, action)
     before = _fcurve_snapshot(action)

@@ -54,8 +54,8 @@ def test_transfer_writes_a_new_action_on_blender_5_0(transfer_5_0: dict) -> None
 
 
 def test_result_feet_skate_no_more_than_the_content(transfer_5_0: dict) -> None:
-    """Foot skate (DESIGN.md §6) of the result and of the content, both read back from the evaluated armature and
-    measured where the metric is defined: SMPL-22 toes at 20 fps, through the add-on's own reading path."""
+    """Foot skate (DESIGN.md §6's rule) of the result and of the content at the rig's own toe joints, both played
+    on the evaluated armature: what the animator sees, whatever skeleton the model reads the rig through."""
     out = transfer_5_0
     skate_result, skate_content = out["skate_result"], out["skate_content"]
     assert skate_content > 0.0  # real data is not 0: the measurement sees the content's contacts

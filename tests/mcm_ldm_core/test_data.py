@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import json
+import shutil
+import tarfile
 from pathlib import Path
 
 import numpy as np
@@ -46,6 +48,38 @@ def test_rebuild_is_identical_and_replaces_the_old_folder(built: Path, bandai_cl
     first, second = (json.loads((d / "index.json").read_text()) for d in (built, again))
     assert first["clips"] == second["clips"]
     np.testing.assert_array_equal(np.load(built / "features.npy"), np.load(again / "features.npy"))
+
+
+def _small_motion_archive(out: Path, names: tuple[str, ...]) -> None:
+    """``out/cmu-31.tar.xz`` with a few clips of the shared CMU 31-joint archive."""
+    shared = REPO_ROOT.parent / "shared" / "data" / "cmu-31.tar.xz"
+    if not shared.exists():
+        pytest.skip(f"shared data {shared} not found")
+    with tarfile.open(shared) as tar, tarfile.open(out / "cmu-31.tar.xz", "w:xz") as small:
+        for member in tar:
+            if Path(member.name).stem in names:
+                small.addfile(member, tar.extractfile(member))
+
+
+def test_other_rigs_motion_joins_unlabelled_with_subjects_held_out(bandai_clips, tmp_path: Path, monkeypatch) -> None:
+    """Motion archives beside the Bandai Namco clips become unlabelled motion clips, on their own rigs (joint map
+    and units detected), validation held out by subject; the labelled clips are unchanged; --no-motion leaves
+    them out."""
+    monkeypatch.setenv("MCM_LDM_CACHE", str(tmp_path / "cache"))
+    source = tmp_path / "source"
+    shutil.copytree(next(iter(bandai_clips.values())).parent.parent, source / "part1")
+    _small_motion_archive(source, ("125_01", "79_02"))
+    index = build_dataset(source, tmp_path / "ds", workers=1, progress=False, log=lambda *_: None)
+    ds = Dataset.load(tmp_path / "ds")
+    assert {c.name for c in ds.clips} == set(bandai_clips) and all(c.labelled for c in ds.clips)
+    assert [(c.name, c.family, c.split, c.content, c.style) for c in ds.motion_clips] == [
+        ("125_01", "cmu31", "val", "", ""), ("79_02", "cmu31", "train", "", "")]  # fmt: skip
+    assert [c.name for c in ds.motion_split("val")] == ["125_01"] and not index["skipped"]
+    joints = ds.clip_joints(ds.motion_clips[1])
+    assert 0.8 < np.median(joints[:, 0, 1]) < 1.2  # inches guessed: a human-sized pelvis height in metres
+    assert ds.clip_features(ds.motion_clips[1]).shape == (ds.motion_clips[1].frames - 1, FEATURE_DIM)
+    bandai_only = build_dataset(source, tmp_path / "ds2", workers=1, motion=False, progress=False, log=lambda *_: None)
+    assert bandai_only["motion_clips"] == [] and bandai_only["clips"] == index["clips"]
 
 
 def test_split_is_stratified_by_take() -> None:

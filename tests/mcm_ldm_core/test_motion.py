@@ -297,12 +297,12 @@ def test_feature_ik_matches_a_literal_chain_loop(clip):
 def test_gaussian_smoothing_matches_scipy():
     ndimage = pytest.importorskip("scipy.ndimage", reason="scipy not installed (optional cross-check)")
     x = np.random.default_rng(1).normal(size=(150, 3))
-    for sigma in (20.0, 3.0):
-        expected = ndimage.gaussian_filter1d(x, sigma, axis=0, mode="nearest")
-        np.testing.assert_allclose(M._gaussian_smooth(x, sigma), expected, atol=1e-12)
+    for sigma, truncate in ((20.0, 4.0), (3.0, 4.0), (1.25, 3.0)):
+        expected = ndimage.gaussian_filter1d(x, sigma, axis=0, mode="nearest", truncate=truncate)
+        np.testing.assert_allclose(M.gaussian_smooth(x, sigma, truncate), expected, atol=1e-12)
     short = x[:7]  # shorter than the kernel radius
     np.testing.assert_allclose(
-        M._gaussian_smooth(short, 20.0), ndimage.gaussian_filter1d(short, 20.0, axis=0, mode="nearest"), atol=1e-12
+        M.gaussian_smooth(short, 20.0), ndimage.gaussian_filter1d(short, 20.0, axis=0, mode="nearest"), atol=1e-12
     )
 
 

@@ -24,13 +24,14 @@ from mcm_ldm_core.model_files import (
     save_style_presets,
 )
 from mcm_ldm_core.motion import RIC_POSITIONS, Normalizer, Placement, canonicalize, features_from_joints
+from mcm_ldm_core.motion import gaussian_smooth
 from mcm_ldm_core.pipeline import (
     DECODE_SMOOTHING_FRAMES,
+    DECODE_SMOOTHING_TRUNCATE,
     MIN_CONTENT_FRAMES,
     StyleTransferSession,
     blend_weights,
     blend_windows,
-    gaussian_smooth,
     transfer,
     transfer_pairs,
     window_starts,
@@ -292,7 +293,8 @@ def test_trajectory_model_uses_the_decoded_root(fake) -> None:
     keep = session.run(steps=2, trajectory="keep")
     own = session.run(steps=2, trajectory="model")
     # The fake decodes the content's path; "model" keeps it as decoded (and smoothed), "keep" copies the content's.
-    smoothed_path = gaussian_smooth(keep.features[:, :3].astype(np.float64), DECODE_SMOOTHING_FRAMES)
+    smoothed_path = gaussian_smooth(keep.features[:, :3].astype(np.float64), DECODE_SMOOTHING_FRAMES,
+                                    DECODE_SMOOTHING_TRUNCATE)  # fmt: skip
     np.testing.assert_allclose(own.features[:, :3], smoothed_path, atol=1e-4)
     with pytest.raises(ValueError, match="trajectory"):
         session.run(steps=2, trajectory="straight")  # type: ignore[arg-type]

@@ -15,6 +15,7 @@ pytest.importorskip("PIL")
 from PIL import Image  # noqa: E402
 
 from mcm_ldm_core import preview  # noqa: E402
+from mcm_ldm_core.footlock import detect_contacts  # noqa: E402
 from mcm_ldm_core.preview import (  # noqa: E402
     COLORS,
     CONTACT_JOINTS,
@@ -160,11 +161,12 @@ def test_detected_contacts_floor_and_air() -> None:
     lifted[:, :, 1] += 0.2
     sliding = walking_rest_pose(10, speed_m_s=1.0)  # on the floor but 1 m/s > 0.5 m/s
     slow = walking_rest_pose(10, speed_m_s=0.2)
-    assert preview._detect_contacts(standing, 20).all()
-    assert not preview._detect_contacts(lifted, 20).any()
-    assert not preview._detect_contacts(sliding, 20).any()
-    assert preview._detect_contacts(slow, 20).all()
-    assert preview._detect_contacts(standing[:1], 20).shape == (1, 4)
+    assert detect_contacts(standing, 20, floor_y=0.0).all()
+    assert not detect_contacts(lifted, 20, floor_y=0.0).any()
+    assert not detect_contacts(sliding, 20, floor_y=0.0).any()
+    assert detect_contacts(slow, 20, floor_y=0.0).all()
+    assert detect_contacts(standing[:1], 20, floor_y=0.0).shape == (1, 4)
+    assert detect_contacts(lifted, 20).all()  # by default the floor is each joint's own lowest height
 
     frames = render_frames([PreviewClip("stand", standing), PreviewClip("lifted", lifted)], size_px=SIZE)
     img = np.asarray(frames[5])

@@ -201,6 +201,24 @@ def test_style_batches_hold_several_styles_with_different_contents() -> None:
     assert all(len(contents) == 4 and len(set(contents)) == 4 for contents in by_style.values())
 
 
+def test_unlabelled_motion_is_reconstructed_but_never_labelled_or_paired() -> None:
+    """Other rigs' motion clips (no content or style label): each its own group in balanced draws (the VAE's and
+    the self-reconstruction rows), ids -1, and never in pairing or style batches."""
+    labelled = _pairing_clips()
+    motion = [ClipRecord(f"cmu{i}", 0, "", "", 0, 30, "train", 0, 0, "cmu31") for i in range(4)]
+    windows = _windows(labelled + motion)
+    assert Labels.of(labelled + motion) == Labels.of(labelled)
+    assert list(windows.style_ids[-4:]) == [-1] * 4 and list(windows.content_ids[-4:]) == [-1] * 4
+    rng = np.random.default_rng(0)
+    drawn = windows.balanced_clips(rng, 4000)
+    share = np.mean(drawn >= len(labelled))
+    assert 0.2 < share < 0.5, share  # 4 one-clip groups among 9 labelled groups (sqrt weights 4 / (4 + 10.2))
+    content, style, target = windows.paired_clips(rng, 400)
+    assert max(content.max(), style.max(), target.max()) < len(labelled)
+    batch = windows.style_batch_clips(rng, 30, clips_per_style=4)
+    assert batch.max() < len(labelled) and len(batch) == 30
+
+
 # ---------------------------------------------------------------------------------------------------------------
 # Stage pieces
 # ---------------------------------------------------------------------------------------------------------------

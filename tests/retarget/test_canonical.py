@@ -22,7 +22,7 @@ from retarget.canonical_skeleton import (
     segment_rotations,
 )
 from retarget.mapping import JointMap, detect_mapping
-from retarget.retarget import RetargetError, Rig
+from retarget.retarget import RetargetError, Rig, rig_scale_to_smpl
 
 SHARED = Path(__file__).resolve().parents[2].parent / "shared"
 REFERENCE_JOINTS = SHARED / "reference" / "humanml3d" / "012314_joints.npy"
@@ -217,6 +217,59 @@ def test_a_pose_is_detected_and_corrected() -> None:
     assert rest_pose_report(plain, joint_map_of(plain)).kind == "T-pose"
 
 
+def turned_about(world: dict[str, np.ndarray], pivot: str, joints: tuple[str, ...], axis: list[float],
+                 degrees: float) -> dict[str, np.ndarray]:
+    """``world`` with ``joints`` turned about joint ``pivot`` by ``degrees`` about ``axis``."""
+    turn = quaternion.from_axis_angle(np.asarray(axis, dtype=np.float64), np.array(np.radians(degrees)))
+    out = dict(world)
+    for name in joints:
+        out[name] = world[pivot] + quaternion.qrot(turn, world[name] - world[pivot])
+    return out
+
+
+def test_small_limb_bends_of_the_rest_do_not_stay_in_the_motion() -> None:
+    """A rest whose right shin is bent 9 degrees forward and left forearm 10 degrees down (the Bandai Namco BVH
+    rest's right leg is off by 9 degrees, its forearms by 12): posed with straight limbs, the rig reads as the
+    canonical T-pose, the same on both sides. Kept as a "convention", the bend would stay in every frame (the
+    shin 9 degrees off: 7 cm at the ankle)."""
+    world = turned_about(canonical_world(), "right_knee", ("right_ankle", "right_foot"), [1, 0, 0], -9.0)
+    world = turned_about(world, "left_elbow", ("left_wrist",), [0, 0, 1], -10.0)
+    rig = build_rig(world, smpl_parents())  # identity joint frames: a joint's local rotation turns its bones
+    names = list(rig.names)
+    rot = quaternion.identity((1, rig.num_joints))
+    rot[0, names.index("right_knee")] = quaternion.from_axis_angle(np.array([1.0, 0, 0]), np.array(np.radians(9.0)))
+    rot[0, names.index("left_elbow")] = quaternion.from_axis_angle(np.array([0, 0, 1.0]), np.array(np.radians(10.0)))
+    pos, world_rot = rig.forward_kinematics(rot, rig.rest_offsets[None])
+    straight = canonical_world()
+    np.testing.assert_allclose(pos[0, names.index("right_foot")], straight["right_foot"], atol=1e-9)  # the pose
+    out = to_canonical_smpl22(pos, world_rot, rig, joint_map_of(rig), fps=20)
+    np.testing.assert_allclose(out[0] - out[0, :1], CANONICAL_REST_M, atol=1e-6)
+    report = rest_pose_report(rig, joint_map_of(rig))
+    assert report.kind == "T-pose"
+    assert report.corrected == {"right_knee->right_ankle": pytest.approx(9.0), "left_elbow->left_wrist":
+                                pytest.approx(10.0)}  # fmt: skip
+
+
+@pytest.mark.parametrize("name", list(RIGS))
+def test_feet_on_the_rig_floor_stand_on_the_canonical_floor(name: str) -> None:
+    """The rig's toes' low height is the canonical toes' (at SMPL's size), whichever way its legs hang below the
+    pelvis (the moved rig's hips are 3 cm higher than the canonical ones): planted feet stay on the floor."""
+    rig = RIGS[name]()
+    rot, trans = reference_local(rig)
+    frames = 12
+    rot, trans = np.repeat(rot, frames, axis=0), np.repeat(trans, frames, axis=0)
+    root = int(np.flatnonzero(rig.parents < 0)[0])
+    trans[:, root, 1] += 0.04 * np.sin(np.arange(frames) / 2.0)  # a bobbing pelvis
+    pos, world = rig.forward_kinematics(rot, trans)
+    names = list(rig.names)
+    rig_toes = pos[:, [names.index("left_foot"), names.index("right_foot")], 1]
+    out = to_canonical_smpl22(pos, world, rig, joint_map_of(rig), fps=20)
+    assert np.percentile(out[:, [10, 11], 1], 5) == pytest.approx(np.percentile(rig_toes, 5), abs=1e-6)
+    # and the way back puts the rig's toes where they were
+    rot_back, trans_back = from_canonical_smpl22(out, rig, joint_map_of(rig), out_fps=20)
+    np.testing.assert_allclose(rig.forward_kinematics(rot_back, trans_back)[0], pos, atol=1e-6)
+
+
 # --- round trips ---------------------------------------------------------------------------------------------------
 
 
@@ -299,6 +352,22 @@ def test_real_rigs_land_on_the_canonical_widths(family: str, tmp_path: Path) -> 
         assert error_m.max() * units < 1e-3, (path.name, error_m.max() * units)
     assert np.mean(hips) == pytest.approx(ref_hips, rel=0.05)
     assert np.mean(shoulders) == pytest.approx(ref_shoulders, rel=0.05)
+
+
+def test_bandai_clips_stand_both_feet_on_the_rig_floor(tmp_path: Path) -> None:
+    """Read through the Bandai Namco BVH rest (which is no pose: every bone along its local X), both toes' low
+    heights agree and are the rig's own toe joints' (at SMPL's size). Measured before the limb and floor fixes: the
+    left toe 3.7 cm higher than the right, both 8 cm under the floor."""
+    for path in extract_clips("bandai-namco-1.tar.xz", 2, tmp_path):
+        clip = read_bvh(path)
+        joint_map = detect_mapping(clip.skeleton.names, clip.skeleton.parents)
+        joints, _ = bvh_to_smpl22(clip, units_to_m=0.01, joint_map=joint_map, skeleton="canonical")
+        left, right = (np.percentile(joints[:, j, 1], 5) for j in (10, 11))
+        assert abs(left - right) < 0.01, (path.name, left, right)
+        rig = rig_from_bvh(clip.skeleton, 0.01)
+        toes = [clip.skeleton.names.index(joint_map.bones[n]) for n in ("left_foot", "right_foot")]
+        rig_toes_m = rig.to_yup_m(clip.world_positions())[:, toes, 1] * rig_scale_to_smpl(rig, joint_map)
+        assert np.percentile(joints[:, [10, 11], 1], 5) == pytest.approx(np.percentile(rig_toes_m, 5), abs=0.005)
 
 
 # --- errors and the legacy convention ------------------------------------------------------------------------------
