@@ -89,15 +89,42 @@ def _armature(name: str, what: str) -> bpy.types.Object:
 
 
 def _action(obj: bpy.types.Object, name: str, what: str) -> bpy.types.Action:
+    """The action named ``name``, else the armature's active action, else the one action of its NLA strips."""
     if name:
         action = bpy.data.actions.get(name)
         if action is None:
             raise TransferError(f"no action named {name!r}")
         return action
     action = obj.animation_data.action if obj.animation_data else None
-    if action is None:
-        raise TransferError(f"{what} armature {obj.name!r} has no action: pick one")
-    return action
+    if action is not None:
+        return action
+    strips = _nla_actions(obj)
+    if len(strips) == 1:
+        return strips[0]
+    if strips:
+        names = ", ".join(repr(a.name) for a in strips)
+        raise TransferError(f"{what} armature {obj.name!r} has no active action and {len(strips)} in its NLA strips "
+                            f"({names}): pick one")  # fmt: skip
+    raise TransferError(f"{what} armature {obj.name!r} has no action: pick one")
+
+
+def _nla_actions(obj: bpy.types.Object) -> list[bpy.types.Action]:
+    """The distinct actions of the armature's NLA strips, in track and strip order."""
+    found: list[bpy.types.Action] = []
+    for track in obj.animation_data.nla_tracks if obj.animation_data else ():
+        for strip in track.strips:
+            if strip.action is not None and strip.action not in found:
+                found.append(strip.action)
+    return found
+
+
+def _check_writable(obj: bpy.types.Object) -> None:
+    """A `TransferError` unless a new action can be assigned to ``obj``: a linked armature (not overridden) is
+    read-only."""
+    if obj.library is not None:
+        raise TransferError(f"content armature {obj.name!r} is linked from {obj.library.filepath!r} and cannot be "
+                            f"written: make a library override of it (Object > Library Override > Make) and "
+                            f"transfer onto that")  # fmt: skip
 
 
 def owner(action: bpy.types.Action, fallback: bpy.types.Object) -> bpy.types.Object:
@@ -174,6 +201,7 @@ def read_job(context: bpy.types.Context, request: Request) -> Job:
     if request.style_kind not in STYLE_KINDS:
         raise TransferError(f"unknown style source {request.style_kind!r} (use {', '.join(STYLE_KINDS)})")
     content_obj = _armature(request.content_object, "content")
+    _check_writable(content_obj)
     content_action = _action(content_obj, request.content_action, "content")
     try:
         session = engine.new_session(request.model_dir, request.options)

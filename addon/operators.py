@@ -52,6 +52,11 @@ def settings_request(context: bpy.types.Context) -> transfer_job.Request:
     )
 
 
+# Set while a transfer runs in its worker thread (the UI path): a second one, or a live update of the first one's
+# cached session, is refused until it ends.
+TRANSFER_RUNNING = threading.Event()
+ALREADY_RUNNING = "a style transfer is already running: wait for it to finish, or press Esc to cancel it"
+
 ARGUMENTS = ("content_object", "content_action", "style_object", "style_action", "style_preset", "output_name")
 SAMPLING_ARGUMENTS = ("guidance", "steps", "strength", "seed", "trajectory", "foot_lock")  # SamplingOptions fields
 
@@ -117,6 +122,9 @@ class MCM_LDM_OT_transfer_style(bpy.types.Operator):
         return {"FINISHED"}
 
     def execute(self, context: bpy.types.Context) -> set[str]:
+        if TRANSFER_RUNNING.is_set():
+            self.report({"ERROR"}, ALREADY_RUNNING)
+            return {"CANCELLED"}
         try:
             job = transfer_job.read_job(context, self.request(context))
             result = transfer_job.compute(job)
@@ -133,6 +141,9 @@ class MCM_LDM_OT_transfer_style(bpy.types.Operator):
     def invoke(self, context: bpy.types.Context, event) -> set[str]:
         if bpy.app.background or context.window is None:
             return self.execute(context)
+        if TRANSFER_RUNNING.is_set():
+            self.report({"ERROR"}, ALREADY_RUNNING)
+            return {"CANCELLED"}
         try:
             self._job = transfer_job.read_job(context, self.request(context))
         except transfer_job.TransferError as error:
@@ -146,6 +157,7 @@ class MCM_LDM_OT_transfer_style(bpy.types.Operator):
         self._done = (0, 1)
         self._outcome: dict[str, object] = {}
         self._thread = threading.Thread(target=self._work, daemon=True)
+        TRANSFER_RUNNING.set()
         self._thread.start()
         self._timer = context.window_manager.event_timer_add(0.1, window=context.window)
         context.window_manager.progress_begin(0, 1)
@@ -197,6 +209,7 @@ class MCM_LDM_OT_transfer_style(bpy.types.Operator):
             return {"CANCELLED"}
 
     def _end(self, context: bpy.types.Context) -> None:
+        TRANSFER_RUNNING.clear()
         context.window_manager.event_timer_remove(self._timer)
         context.window_manager.progress_end()
         context.workspace.status_text_set(None)
@@ -219,6 +232,9 @@ class MCM_LDM_OT_update_guidance(bpy.types.Operator):
         settings = context.scene.mcm_ldm
         guidance = self.guidance if self.properties.is_property_set("guidance") else settings.guidance
         strength = self.strength if self.properties.is_property_set("strength") else settings.strength
+        if TRANSFER_RUNNING.is_set():
+            self.report({"ERROR"}, ALREADY_RUNNING)
+            return {"CANCELLED"}
         try:
             seconds = live.apply(context.scene.name, guidance, strength)
         except transfer_job.TransferError as error:

@@ -1,0 +1,53 @@
+"""Blender scenes that bite (`scene_scenarios.py`): each works, or is refused with one line and the scene unchanged."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from tests.addon.blender_helpers import HERE, run_scenario
+
+pytestmark = pytest.mark.blender
+
+
+@pytest.fixture(scope="module")
+def scenes(blender_python: str, clip_paths: dict[str, Path], tmp_path_factory: pytest.TempPathFactory) -> dict:
+    return run_scenario(blender_python, "scenes", clip_paths["walk"], tmp_path=tmp_path_factory.mktemp("scenes"),
+                        script=HERE / "scene_scenarios.py")  # fmt: skip
+
+
+def _refused(attempt: dict, words: str) -> None:
+    assert attempt["result"] == ["CANCELLED"] and attempt["message"] is not None, attempt
+    assert words in attempt["message"] and "\n" not in attempt["message"], attempt["message"]
+    assert attempt["unchanged"], attempt
+
+
+def test_an_action_played_through_the_nla_only_is_the_content(scenes: dict) -> None:
+    assert scenes["nla_only"]["result"] == ["FINISHED"], scenes["nla_only"]
+    assert scenes["nla_only"]["assigned"] == "walk__elderly"
+    _refused(scenes["nla_two"], "no active action and 2 in its NLA strips ('walk', 'walk_copy'): pick one")
+
+
+def test_unapplied_object_scale_and_rotation_read_as_applied(scenes: dict) -> None:
+    """Joint heights and every distance between joints agree within 1 cm (the turn about the vertical aside)."""
+    applied, unapplied = (np.array(scenes[k]) for k in ("applied_joints", "unapplied_joints"))
+    assert applied.shape == unapplied.shape and applied.shape[1:] == (22, 3)
+    np.testing.assert_allclose(unapplied[..., 1], applied[..., 1], atol=0.01)
+    distances = [np.linalg.norm(j[:, :, None] - j[:, None, :], axis=-1) for j in (applied, unapplied)]
+    np.testing.assert_allclose(distances[1], distances[0], atol=0.01)
+    assert np.abs(unapplied[..., [0, 2]] - applied[..., [0, 2]]).max() > 0.1  # it is turned: not a trivial case
+
+
+def test_linked_armatures_are_refused_and_overrides_written(scenes: dict) -> None:
+    _refused(scenes["linked"], "is linked from")
+    assert "library override" in scenes["linked"]["message"]
+    assert scenes["override_is_local"]
+    assert scenes["override"]["result"] == ["FINISHED"], scenes["override"]
+    assert scenes["override"]["assigned"] == "walk__elderly"
+
+
+def test_a_second_transfer_while_one_runs_is_refused(scenes: dict) -> None:
+    _refused(scenes["while_running"], "already running")
+    assert scenes["live_while_running"] is not None and "already running" in scenes["live_while_running"]
