@@ -3,7 +3,7 @@
 A sidebar panel (3D Viewport, tab "Style Transfer"), the operators (``bpy.ops.mcm_ldm.transfer_style`` and the
 mapping tools), live guidance, and the headless ``mcm_ldm`` command line (``blender -b FILE -c mcm_ldm batch``).
 Inside Blender, ``mcm_ldm_core`` and ``retarget`` come from the wheel bundled with the extension. The modules are
-imported on registration, so that ``python -m addon.build`` runs without Blender.
+imported on registration, so that importing the package itself needs no Blender.
 """
 
 

@@ -158,7 +158,7 @@ def motion_split(family: str, bvh_path: Path) -> str:
     return "val" if bvh_path.stem.split("_")[0] in MOTION_VALIDATION_SUBJECTS[family] else "train"
 
 
-def _labels(bvh_path: Path) -> tuple[int, str, str, int]:
+def clip_labels(bvh_path: Path) -> tuple[int, str, str, int]:
     """(part, content, style, take) from the clip's JSON labels and the part's cfg label files."""
     match = _NAME_RE.match(bvh_path.stem)
     assert match is not None  # find_clips only returns matching names
@@ -251,7 +251,7 @@ def build_dataset(
     skipped: list[dict] = []
     for path in paths:
         try:
-            labelled.append((path, _labels(path)))
+            labelled.append((path, clip_labels(path)))
         except DatasetError as error:
             skipped.append({"name": path.stem, "reason": str(error)})
     # Every file of the data set shares one hierarchy; detect its joint map once.

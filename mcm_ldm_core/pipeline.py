@@ -54,7 +54,7 @@ from .motion import (
     gaussian_smooth,
     joints_from_features,
 )
-from .runtime.backend import Backend, load_backend
+from .runtime import Backend, load_backend
 
 MIN_CONTENT_FRAMES = 10  # 0.5 s at 20 fps: the shortest content clip accepted (joints; features: one row fewer)
 WINDOW_OVERLAP = 0.25  # share of a window overlapping its neighbour when a clip is cut into windows

@@ -38,10 +38,10 @@ sys.path.insert(0, str(REPO_ROOT))
 
 from mcm_ldm_core.demo_clip import demo_walk  # noqa: E402
 from mcm_ldm_core.model_files import ModelFolder  # noqa: E402
-from mcm_ldm_core.smpl_bvh import smpl22_clip  # noqa: E402
 from retarget.bvh import BVHClip, read_bvh, write_bvh  # noqa: E402
 from retarget.bvh_smpl import guess_units_to_m, smpl22_to_bvh  # noqa: E402
 from retarget.resample import resample_linear  # noqa: E402
+from retarget.smpl_clip import smpl22_clip  # noqa: E402
 
 ARCHIVE = REPO_ROOT.parent / "shared" / "data" / "bandai-namco-2.tar.xz"
 BVH_FPS = 30.0

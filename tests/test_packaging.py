@@ -20,6 +20,6 @@ def test_wheel_is_pure_python_with_presets_and_entry_point(tmp_path: Path) -> No
         entry_points = next(archive.read(n).decode() for n in names if n.endswith("entry_points.txt"))
     presets = {Path(n).stem for n in names if n.startswith("retarget/presets/")}
     assert {"bandai_namco", "cmu", "mixamo", "rigify", "unreal_mannequin", "smpl_addon", "rokoko"} <= presets
-    assert {"retarget/bvh.py", "mcm_ldm_core/motion.py", "mcm_ldm_core/cli.py"} <= names
+    assert {"retarget/smpl_clip.py", "mcm_ldm_core/commands/cli.py", "mcm_ldm_core/onnx_tools/export.py"} <= names
     assert not any(n.startswith(("tests/", "addon/")) for n in names)
-    assert "mcm-ldm = mcm_ldm_core.cli:main" in entry_points
+    assert "mcm-ldm = mcm_ldm_core.commands.cli:main" in entry_points

@@ -6,7 +6,7 @@
 - :mod:`.metrics`: FMD, accuracy, TSI, FSF (and the foot-skate ratio of :mod:`mcm_ldm_core.footlock`)
 - :mod:`.clips`, :mod:`.pairs`: the real clips (a built data set or the archives) and the evaluation pairs
 - :mod:`.evaluator`: the rows and one run over the pairs; :mod:`.report`: bar, markdown, JSON, plot, preview
-- :mod:`.command`: the ``eval`` sub-command
 
-The classifiers and the baseline run with torch (the ``train``/``test`` extras), like training.
+The ``eval`` sub-command is :mod:`mcm_ldm_core.commands.evaluate`. The classifiers and the baseline run with torch
+(the ``train``/``test`` extras), like training.
 """

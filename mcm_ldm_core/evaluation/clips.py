@@ -10,8 +10,8 @@ from typing import Protocol
 import numpy as np
 
 from ..data import Dataset, DatasetError, assign_split, convert_clip, default_cache_dir, find_clips
-from ..data import _labels as clip_labels
-from ..training.windows import style_label
+from ..data import clip_labels
+from ..windows import style_label
 
 
 class EvalDataError(RuntimeError):
@@ -20,7 +20,7 @@ class EvalDataError(RuntimeError):
 
 @dataclass(frozen=True)
 class EvalClip:
-    """One real clip's identity; ``style`` is the merged style name (``training.windows.style_label``)."""
+    """One real clip's identity; ``style`` is the merged style name (``mcm_ldm_core.windows.style_label``)."""
 
     name: str
     part: int

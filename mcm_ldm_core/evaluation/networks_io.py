@@ -25,7 +25,7 @@ from ..files import write_atomically
 from ..model_files import MODELS_DIR, STATS_FILE, verify_model_folder, write_manifest
 from ..motion import Normalizer, features_from_joints, joints_from_features
 from ..pipeline import KEEP_TRAJECTORY_DIMS, blend_windows, crop_windows, window_starts
-from ..training.windows import crop, tile_starts
+from ..windows import crop, tile_starts
 from .config import EvalConfig, eval_config_from_dict
 from .networks import CLASSIFIER_DIMS, AdaINBaseline, Classifiers
 

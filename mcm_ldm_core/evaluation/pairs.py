@@ -11,7 +11,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..training.windows import NEUTRAL_STYLE
+from ..windows import NEUTRAL_STYLE
 from .clips import EvalClip
 
 

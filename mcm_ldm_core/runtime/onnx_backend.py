@@ -1,8 +1,8 @@
 """The onnxruntime implementation of the `Backend` protocol (CPU; numpy and onnxruntime only, never torch).
 
 A model folder runs on this backend once ``mcm-ldm export onnx`` has written its graphs (`ONNX_FILES`) beside the
-safetensors weights they read (see :mod:`mcm_ldm_core.onnx_export`). The time axis of every graph is fixed by the
-model's window; the batch axis is free.
+safetensors weights they read (see :mod:`mcm_ldm_core.onnx_tools.export`). The time axis of every graph is fixed by
+the model's window; the batch axis is free.
 """
 
 from __future__ import annotations
@@ -17,7 +17,8 @@ import numpy as np
 
 from ..config import ModelConfig
 from ..model_files import ModelFolder, ModelNotFoundError
-from .backend import PRECISIONS, BackendError, check_guidance_argument
+from ..options import PRECISIONS
+from .backend import BackendError, check_guidance_argument
 
 ONNX_FILES = {
     "vae_encoder": "vae_encoder.onnx",
@@ -33,8 +34,9 @@ SAMPLING_GRAPHS = ("content_encoder", "denoiser")  # the graphs run at every sam
 # The most rows one graph call takes: larger batches (a long clip's windows, many pairs) run in chunks of this
 # many. onnxruntime keeps the memory of its largest call (a 10-minute clip's 250 windows at once: about 600 MB).
 MAX_BATCH_ROWS = 64
-# Precisions (backend.PRECISIONS): float32, every graph as exported (agrees with the torch backend); int8, the
-# sampling graphs' matrix products in integers (mcm_ldm_core.onnx_int8: faster, not the torch backend's numbers).
+# Precisions (options.PRECISIONS): float32, every graph as exported (agrees with the torch backend); int8, the
+# sampling graphs' matrix products in integers (mcm_ldm_core.onnx_tools.int8: faster, not the torch backend's
+# numbers).
 
 WEIGHTS_METADATA_KEY = "mcm_ldm.weights"  # graph metadata: "<safetensors file>:<sha256 of its header>"
 

@@ -1,11 +1,15 @@
 """Training of the three MCM-LDM stages: ``vae`` (motion VAE), ``style`` (style extractor), ``ldm`` (denoiser).
 
-- :mod:`.windows`: fixed-length windows of normalised features, balanced sampling and pairing through the labels
-- :mod:`.stages`: each stage's batches, loss and validation figures
+- :mod:`.stages`: each stage's batches, loss and validation figures; :mod:`.distill`: the guidance-distilled student;
+  :mod:`.eval_stages`: the evaluation networks (classifiers and baseline)
+- :mod:`.tensors`: the helpers the stages share
+- :mod:`.registry`: every stage by name (`build_stage`)
 - :mod:`.loop`: the shared loop (progress bar, validation, best weights, checkpoints, resume, logs, run.json)
-- :mod:`.commands`: the ``mcm-ldm train`` sub-command
 
-This package imports torch only in :mod:`.loop` and :mod:`.stages`, so the CLI stays light.
+Their windows (fixed-length windows of normalised features, balanced sampling and pairing through the labels) are
+:mod:`mcm_ldm_core.windows`, shared with the evaluation; the ``mcm-ldm train`` sub-command is
+:mod:`mcm_ldm_core.commands.train`. This package imports torch in every module but this one, which the CLI imports
+for `TrainingError`, so the CLI stays light.
 """
 
 

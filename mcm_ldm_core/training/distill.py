@@ -38,10 +38,11 @@ from ..model_files import (
 )
 from ..motion import Normalizer
 from ..networks import MCMLDM, MotionVAE, StyleEncoder
+from ..windows import ClipWindows
 from . import TrainingError
 from .loop import RunFolder, save_weights
-from .stages import LDMStage, _frozen
-from .windows import ClipWindows
+from .stages import LDMStage
+from .tensors import frozen
 
 GUIDANCE_ONE_SHARE = 0.1  # rows trained at w = 1 (the conditional prediction)
 GUIDANCE_ZERO_SHARE = 0.05  # rows trained at w = 0 (the unconditional prediction)
@@ -133,10 +134,10 @@ class DistillStage(LDMStage):
         self.cfg, self.train, self.device = cfg, train, device
         self.batch_size = cfg.train_distill.batch_size
         folder, t_cfg = self.teacher_folder, self.teacher_folder.config
-        self.vae = _frozen(MotionVAE(cfg.vae, window=cfg.window), folder.weight_path(VAE_WEIGHTS_FILE), device)
-        self.style_encoder = _frozen(StyleEncoder(cfg.style, window=cfg.window),
+        self.vae = frozen(MotionVAE(cfg.vae, window=cfg.window), folder.weight_path(VAE_WEIGHTS_FILE), device)
+        self.style_encoder = frozen(StyleEncoder(cfg.style, window=cfg.window),
                                      folder.weight_path(STYLE_WEIGHTS_FILE), device)  # fmt: skip
-        self.teacher = _frozen(MCMLDM(t_cfg), folder.weight_path(LDM_WEIGHTS_FILE), device)
+        self.teacher = frozen(MCMLDM(t_cfg), folder.weight_path(LDM_WEIGHTS_FILE), device)
         self.model = MCMLDM(cfg).to(device)
         self.fresh_keys = initialise_student(self.model, self.teacher, cfg, t_cfg)
         if self.model.trajectory_encoder is not None:

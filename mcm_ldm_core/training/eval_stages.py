@@ -30,9 +30,9 @@ from torch.func import functional_call
 from ..evaluation.config import EvalConfig
 from ..evaluation.networks import CLASSIFIER_DIMS, AdaINBaseline, Classifiers, StyleDiscriminator
 from ..files import write_atomically
+from ..windows import ClipWindows
 from .loop import RunFolder, Stage, Validation
-from .stages import VALIDATION_SEED, _all_tiles, _chunks, _tensor
-from .windows import ClipWindows
+from .tensors import VALIDATION_SEED, all_tiles, chunks, tensor
 
 CLASSIFIER_LABELS_FILE = "classifier_labels.json"
 BASELINE_VAL_BATCHES = 4
@@ -46,7 +46,7 @@ class ClassifierStage(Stage):
         self.batch_size = cfg.train_classifier.batch_size
         labels = train.labels
         self.networks = Classifiers(cfg.classifier, len(labels.contents), len(labels.styles)).to(device)
-        windows, owner = _all_tiles(val)
+        windows, owner = all_tiles(val)
         self.val_windows, self.val_owner = windows[..., CLASSIFIER_DIMS], owner
 
     @property
@@ -59,7 +59,7 @@ class ClassifierStage(Stage):
 
     def loss(self, rng: np.random.Generator, generator: torch.Generator) -> tuple[Tensor, dict[str, float]]:
         clips = self.train.balanced_clips(rng, self.batch_size)
-        x = _tensor(self.train.random_windows(clips, rng)[..., CLASSIFIER_DIMS], self.device)
+        x = tensor(self.train.random_windows(clips, rng)[..., CLASSIFIER_DIMS], self.device)
         content = F.cross_entropy(self.networks.content(x), torch.from_numpy(self.train.content_ids[clips]))
         style = F.cross_entropy(self.networks.style(x), torch.from_numpy(self.train.style_ids[clips]))
         return content + style, {"content_ce": float(content.detach()), "style_ce": float(style.detach())}
@@ -69,8 +69,8 @@ class ClassifierStage(Stage):
         total = 0.0
         for kind in ("content", "style"):
             net = getattr(self.networks, kind)
-            logits = np.concatenate([net(_tensor(self.val_windows[p], self.device)).cpu().numpy()
-                                     for p in _chunks(len(self.val_windows))])  # fmt: skip
+            logits = np.concatenate([net(tensor(self.val_windows[p], self.device)).cpu().numpy()
+                                     for p in chunks(len(self.val_windows))])  # fmt: skip
             ids = getattr(self.val, f"{kind}_ids")
             window_ce = float(F.cross_entropy(torch.from_numpy(logits), torch.from_numpy(ids[self.val_owner])))
             clip_logits = np.zeros((len(self.val), logits.shape[1]))
@@ -124,7 +124,7 @@ class BaselineStage(Stage):
     def _windows(self, windows: ClipWindows, rng: np.random.Generator) -> tuple[Tensor, Tensor, Tensor, Tensor]:
         """Content windows a, style windows b (B, W, F) and their style ids (B,)."""
         a_clips, b_clips = windows.balanced_clips(rng, self.batch_size), windows.balanced_clips(rng, self.batch_size)
-        a, b = (_tensor(windows.random_windows(c, rng), self.device) for c in (a_clips, b_clips))
+        a, b = (tensor(windows.random_windows(c, rng), self.device) for c in (a_clips, b_clips))
         ids = (torch.from_numpy(windows.style_ids[c]).to(self.device) for c in (a_clips, b_clips))
         return a, b, *ids
 

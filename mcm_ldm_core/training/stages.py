@@ -30,7 +30,6 @@ from typing import Any
 import numpy as np
 import torch
 import torch.nn.functional as F
-from safetensors.torch import load_file
 from torch import Tensor, nn
 
 from ..config import ModelConfig
@@ -40,16 +39,13 @@ from ..motion import FEATURE_DIM, FOOT_CONTACTS, ROOT, ROOT_LINEAR_VELOCITY, ROO
 from ..model_files import STYLE_PRESETS_FILE, save_style_presets
 from ..motion import joints_from_features
 from ..networks import MCMLDM, MotionVAE, StyleEncoder, sample_latent
+from ..windows import ClipWindows
 from . import TrainingError
 from .loop import RunFolder, Stage, Validation
-from .windows import ClipWindows
+from .tensors import VALIDATION_SEED, all_tiles, chunks, frozen, tensor
 
-STAGES = ("vae", "style", "ldm", "distill")  # distill (.distill): a one-pass student of a trained model
-EVAL_STAGES = ("classifier", "baseline")  # the evaluation networks (.eval_stages), trained with an EvalConfig
 STAGE_INPUTS = {"vae": (), "style": (), "ldm": ("vae", "style"), "distill": (), "classifier": (),
                 "baseline": ()}  # weights needed in the run folder  # fmt: skip
-VALIDATION_SEED = 20240601  # fixed windows / noise of every validation
-EVAL_BATCH = 256  # windows per forward pass in validation and embedding
 
 KL_WEIGHT = 1e-4
 ROOT_LOSS_WEIGHT = 4.0
@@ -64,21 +60,6 @@ STYLE_VAL_BATCHES = 4
 
 LDM_VAL_BATCHES = 8
 TRAJECTORY = slice(ROOT_YAW_VELOCITY.start, ROOT_LINEAR_VELOCITY.stop)  # dims 0..2: zeroed in content, = trajectory
-
-
-def _tensor(x: np.ndarray, device: torch.device) -> Tensor:
-    return torch.from_numpy(np.ascontiguousarray(x, dtype=np.float32)).to(device)
-
-
-def _chunks(n: int, size: int = EVAL_BATCH) -> list[slice]:
-    return [slice(i, min(i + size, n)) for i in range(0, n, size)]
-
-
-def _all_tiles(windows: ClipWindows) -> tuple[np.ndarray, np.ndarray]:
-    """Every clip's tiling windows (K, W, 263) and the clip index of each."""
-    tiles = [windows.tiles(i) for i in range(len(windows))]
-    owner = np.concatenate([np.full(len(t), i) for i, t in enumerate(tiles)])
-    return np.concatenate(tiles), owner
 
 
 # ---------------------------------------------------------------------------------------------------------------
@@ -120,8 +101,8 @@ class VAEStage(Stage):
         self.cfg, self.train, self.device, self.normalizer = cfg, train, device, normalizer
         self.batch_size = cfg.train_vae.batch_size
         self.vae = MotionVAE(cfg.vae, window=cfg.window).to(device)
-        self.weights = _tensor(feature_loss_weights(), device)
-        self.val_windows, _ = _all_tiles(val)
+        self.weights = tensor(feature_loss_weights(), device)
+        self.val_windows, _ = all_tiles(val)
 
     @property
     def trainable(self) -> nn.Module:
@@ -137,7 +118,7 @@ class VAEStage(Stage):
         return recon_loss + KL_WEIGHT * kl, recon_loss, kl
 
     def loss(self, rng: np.random.Generator, generator: torch.Generator) -> tuple[Tensor, dict[str, float]]:
-        feats = _tensor(self.train.random_windows(self.train.balanced_clips(rng, self.batch_size), rng), self.device)
+        feats = tensor(self.train.random_windows(self.train.balanced_clips(rng, self.batch_size), rng), self.device)
         recon, mu, logvar = self.vae(feats, generator=generator)
         total, recon_loss, kl = self._objective(recon, feats, mu, logvar)
         return total, {"recon": float(recon_loss.detach()), "kl": float(kl.detach())}
@@ -145,8 +126,8 @@ class VAEStage(Stage):
     def validate(self) -> Validation:
         totals = np.zeros(4)  # objective, weighted recon, kl, plain feature mse (sums over windows)
         recons = []
-        for part in _chunks(len(self.val_windows)):
-            feats = _tensor(self.val_windows[part], self.device)
+        for part in chunks(len(self.val_windows)):
+            feats = tensor(self.val_windows[part], self.device)
             mu, logvar = self.vae.encode(feats)
             recon = self.vae.decode(mu)
             total, recon_loss, kl = self._objective(recon, feats, mu, logvar)
@@ -249,7 +230,7 @@ class StyleStage(Stage):
         for _ in range(STYLE_VAL_BATCHES):
             clips = val.style_batch_clips(rng, self.batch_size, CLIPS_PER_STYLE)
             self.val_batches.append((val.random_windows(clips, rng), val.style_ids[clips], val.content_ids[clips]))
-        self.train_tiles, self.val_tiles = _all_tiles(train), _all_tiles(val)
+        self.train_tiles, self.val_tiles = all_tiles(train), all_tiles(val)
 
     @property
     def trainable(self) -> nn.Module:
@@ -262,7 +243,7 @@ class StyleStage(Stage):
     def _objective(self, windows: np.ndarray, style_ids: np.ndarray, content_ids: np.ndarray
                    ) -> tuple[Tensor, Tensor, dict[str, float]]:  # fmt: skip
         """The style extractor's own loss (SupCon across contents + within-style spread) and the adversary's."""
-        emb = self.encoder(_tensor(windows, self.device))
+        emb = self.encoder(tensor(windows, self.device))
         styles = torch.from_numpy(style_ids).to(self.device)
         contents = torch.from_numpy(content_ids).to(self.device)
         # Same (content, style) pairs are neutral: positives must share the style across different contents.
@@ -284,8 +265,8 @@ class StyleStage(Stage):
     def clip_embeddings(self, tiles: tuple[np.ndarray, np.ndarray], num_clips: int) -> np.ndarray:
         """Clip embeddings (clips, E): mean of each clip's window embeddings, renormalised."""
         windows, owner = tiles
-        emb = np.concatenate([self.encoder(_tensor(windows[p], self.device)).cpu().numpy()
-                              for p in _chunks(len(windows))])  # fmt: skip
+        emb = np.concatenate([self.encoder(tensor(windows[p], self.device)).cpu().numpy()
+                              for p in chunks(len(windows))])  # fmt: skip
         sums = np.zeros((num_clips, emb.shape[1]))
         np.add.at(sums, owner, emb)
         return (sums / np.linalg.norm(sums, axis=1, keepdims=True)).astype(np.float32)
@@ -342,8 +323,8 @@ class LDMStage(Stage):
         check_inputs(self.name, run)
         self.cfg, self.train, self.device = cfg, train, device
         self.batch_size = cfg.train_ldm.batch_size
-        self.vae = _frozen(MotionVAE(cfg.vae, window=cfg.window), run.weights("vae"), device)
-        self.style_encoder = _frozen(StyleEncoder(cfg.style, window=cfg.window), run.weights("style"), device)
+        self.vae = frozen(MotionVAE(cfg.vae, window=cfg.window), run.weights("vae"), device)
+        self.style_encoder = frozen(StyleEncoder(cfg.style, window=cfg.window), run.weights("style"), device)
         self.model = MCMLDM(cfg).to(device)
         d = cfg.diffusion
         alphas = scaled_linear_alphas_cumprod(d.train_steps, d.beta_start, d.beta_end)
@@ -376,7 +357,7 @@ class LDMStage(Stage):
     def _inputs(self, content: np.ndarray, style: np.ndarray, target: np.ndarray, generator: torch.Generator
                 ) -> dict[str, Tensor]:  # fmt: skip
         """Network inputs and targets of one batch of windows (noise and dropout from ``generator``)."""
-        content_t, style_t, target_t = (_tensor(x, self.device) for x in (content, style, target))
+        content_t, style_t, target_t = (tensor(x, self.device) for x in (content, style, target))
         content_t[..., TRAJECTORY] = 0.0
         with torch.no_grad():
             z_content = sample_latent(*self.vae.encode(content_t), generator=generator)
@@ -420,39 +401,9 @@ class LDMStage(Stage):
         return Validation(float(np.mean([float(loss) for loss, _ in results])), figures)
 
 
-def _frozen(module: nn.Module, weights: Any, device: torch.device) -> nn.Module:
-    module.load_state_dict(load_file(str(weights)))
-    module.to(device).eval()
-    for p in module.parameters():
-        p.requires_grad_(False)
-    return module
-
-
 def check_inputs(name: str, run: RunFolder) -> None:
     """A TrainingError unless the run folder holds the weights of the stages that ``name`` builds on."""
     missing = [run.weights(s).name for s in STAGE_INPUTS[name] if not run.weights(s).exists()]
     if missing:
         raise TrainingError(f"the {name} stage needs {' and '.join(missing)} in {run.path}: train the "
                             f"{' and '.join(STAGE_INPUTS[name])} stage(s) into the same --out first")  # fmt: skip
-
-
-def build_stage(name: str, cfg: Any, train: ClipWindows, val: ClipWindows, normalizer: Normalizer,
-                run: RunFolder, device: torch.device) -> Stage:  # fmt: skip
-    """The named stage on ``device``, its modules freshly initialised (the loop loads checkpoints); ``cfg`` is a
-    ModelConfig, or an EvalConfig for the :data:`EVAL_STAGES`."""
-    if name in EVAL_STAGES:
-        from .eval_stages import BaselineStage, ClassifierStage
-
-        return (ClassifierStage if name == "classifier" else BaselineStage)(cfg, train, val, device)
-    if name == "vae":
-        return VAEStage(cfg, train, val, normalizer, device)
-    if name == "style":
-        return StyleStage(cfg, train, val, device)
-    if name == "ldm":
-        return LDMStage(cfg, train, val, run, device)
-    if name == "distill":
-        from .distill import DistillStage
-
-        return DistillStage(cfg, train, val, normalizer, device)
-    raise ValueError(f"unknown stage {name!r}; known: {', '.join(STAGES + EVAL_STAGES)}")
-

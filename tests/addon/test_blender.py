@@ -132,7 +132,7 @@ def test_panel_settings_and_mapping_presets(blender_python: str, clip_paths: dic
     assert out["guidance"] == [0.0, 20.0, 6.0]  # the widest range any model allows; the slider: the shipped one's
     assert out["backends"] == ["auto", "onnx", "onnx_int8", "torch"]
     assert out["warmed_up"] == [1, 1]  # the first draw loaded the model and backend in the background
-    from mcm_ldm_core.runtime.backend import cuda_driver_present
+    from mcm_ldm_core.runtime.loading import cuda_driver_present
 
     if not cuda_driver_present():
         assert not out["torch_imported"]  # auto asks torch only where a GPU can be
@@ -174,7 +174,8 @@ def test_batch_command_over_three_actions(blender_python: str, clip_paths: dict[
 def light_extension(blender_python: str, tmp_path_factory: pytest.TempPathFactory) -> Path:
     """The extension built for linux-x64 / Python 3.11 only (the full build has the same layout)."""
     out = tmp_path_factory.mktemp("extension")
-    command = [sys.executable, "-m", "addon.build", "--out", str(out), "--platforms", "linux-x64", "--pythons", "3.11"]
+    command = [sys.executable, str(REPO_ROOT / "scripts" / "build_addon.py"), "--out", str(out),
+               "--platforms", "linux-x64", "--pythons", "3.11"]  # fmt: skip
     done = subprocess.run(command, cwd=REPO_ROOT, capture_output=True, text=True, timeout=900)
     assert done.returncode == 0, done.stderr
     (archive,) = out.glob("mcm_ldm_style_transfer-0.1.0*.zip")
@@ -186,7 +187,7 @@ def test_built_extension_layout(light_extension: Path) -> None:
         names = set(archive.namelist())
         manifest = archive.read("blender_manifest.toml").decode()
     assert {"__init__.py", "animdata.py", "job.py", "blender_manifest.toml"} <= names
-    assert "build.py" not in names
+    assert {n for n in names if n.endswith(".py")} == {p.name for p in (REPO_ROOT / "addon").glob("*.py")}
     wheels = sorted(n for n in names if n.startswith("wheels/"))
     assert any(n.startswith("wheels/mcm_ldm-0.1.0-py3-none-any") for n in wheels)
     assert any(n.startswith("wheels/onnxruntime-") and "cp311" in n for n in wheels)

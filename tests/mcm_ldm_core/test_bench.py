@@ -8,8 +8,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from mcm_ldm_core.bench_command import CONTENT_FRAMES, LATENCY_STEPS, STAGES, batched_transfer
-from mcm_ldm_core.cli import EXIT_USER_ERROR, main
+from mcm_ldm_core.commands.bench import CONTENT_FRAMES, LATENCY_STEPS, STAGES, batched_transfer
+from mcm_ldm_core.commands.cli import EXIT_USER_ERROR, main
 from mcm_ldm_core.demo_clip import demo_walk
 from mcm_ldm_core.model_files import ModelFolder
 from mcm_ldm_core.runtime.onnx_backend import OnnxBackend

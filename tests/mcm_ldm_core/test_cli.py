@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from mcm_ldm_core.cli import EXIT_USER_ERROR, main
+from mcm_ldm_core.commands.cli import EXIT_USER_ERROR, main
 from mcm_ldm_core.model_files import DEFAULT_MODEL_DIR, ModelFolder
 from retarget.bvh import read_bvh
 from tests.data_helpers import REFERENCE_DIR

@@ -26,10 +26,10 @@ from pathlib import Path
 
 import pytest
 
-from mcm_ldm_core.cli import main
+from mcm_ldm_core.commands.cli import main
 from mcm_ldm_core.demo_clip import demo_walk
-from mcm_ldm_core.smpl_bvh import smpl22_clip
 from retarget.bvh import write_bvh
+from retarget.smpl_clip import smpl22_clip
 from tests.mcm_ldm_core.test_pipeline import make_tiny_model_folder
 
 pytest.importorskip("onnx", reason="the ONNX export needs the onnx package")

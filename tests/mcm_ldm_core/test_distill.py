@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from mcm_ldm_core.cli import main
+from mcm_ldm_core.commands.cli import main
 from mcm_ldm_core.config import load_config
 from mcm_ldm_core.demo_clip import demo_walk
 from mcm_ldm_core.model_files import LDM_WEIGHTS_FILE, ModelFolder, pack_model_folder
@@ -266,7 +266,7 @@ def test_distilled_onnx_matches_torch_after_full_sampling(distilled_half: Path, 
 
 
 def test_bench_batches_run_the_distilled_model(distilled_half: Path) -> None:
-    from mcm_ldm_core.bench_command import batched_transfer
+    from mcm_ldm_core.commands.bench import batched_transfer
     from mcm_ldm_core.runtime.onnx_backend import OnnxBackend
 
     content, style = demo_walk(duration_s=3.0), demo_walk(duration_s=2.0)

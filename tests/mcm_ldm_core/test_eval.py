@@ -13,16 +13,16 @@ import numpy as np
 import pytest
 import torch
 
-from mcm_ldm_core.cli import main
+from mcm_ldm_core.commands.cli import main
+from mcm_ldm_core.commands.evaluate import QUICK_PAIRS
+from mcm_ldm_core.commands.train import train
+from mcm_ldm_core.data import Dataset
 from mcm_ldm_core.evaluation.clips import DatasetClips, EvalClip
-from mcm_ldm_core.evaluation.command import QUICK_PAIRS
 from mcm_ldm_core.evaluation.evaluator import BASELINE_ROW, DEFAULT_ROW, REFERENCE_ROWS
 from mcm_ldm_core.evaluation.networks_io import PACKED_FILES, AdaINTransfer, MotionClassifiers, pack_eval_folder
 from mcm_ldm_core.evaluation.pairs import make_pairs, reference_clips
 from mcm_ldm_core.evaluation.report import quality_bar
-from mcm_ldm_core.data import Dataset
 from mcm_ldm_core.model_files import MANIFEST_FILE
-from mcm_ldm_core.training.commands import train
 from mcm_ldm_core.training.eval_stages import batch_hard_triplet
 from tests.data_helpers import DATA_DIR, MISSING_DATA_REASON, PART1_ARCHIVE
 from tests.mcm_ldm_core.test_training import write_synthetic_dataset

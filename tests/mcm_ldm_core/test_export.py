@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 from safetensors.numpy import load_file
 
-from mcm_ldm_core.cli import EXIT_USER_ERROR, main
+from mcm_ldm_core.commands.cli import EXIT_USER_ERROR, main
 from mcm_ldm_core.demo_clip import demo_walk
 from mcm_ldm_core.model_files import (
     LDM_WEIGHTS_FILE,

@@ -11,7 +11,7 @@ from pathlib import Path
 import pytest
 
 from mcm_ldm_core import model_files
-from mcm_ldm_core.cli import main
+from mcm_ldm_core.commands.cli import main
 from mcm_ldm_core.model_files import (
     CONFIG_FILE,
     LDM_WEIGHTS_FILE,

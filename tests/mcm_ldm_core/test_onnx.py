@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from mcm_ldm_core.cli import EXIT_USER_ERROR, main
+from mcm_ldm_core.commands.cli import EXIT_USER_ERROR, main
 from mcm_ldm_core.demo_clip import demo_walk
 from mcm_ldm_core.model_files import (
     DEFAULT_MODEL_DIR,
@@ -126,9 +126,9 @@ def test_shipped_model_onnx_matches_torch(style: str, seed: int) -> None:
 
 
 def test_auto_picks_onnx_on_cpu_when_graphs_exist(tiny_half: Path, tmp_path: Path, monkeypatch) -> None:
-    from mcm_ldm_core.runtime import backend as backend_module
+    from mcm_ldm_core.runtime import loading
 
-    monkeypatch.setattr(backend_module, "_torch_sees_cuda", lambda: False)
+    monkeypatch.setattr(loading, "_torch_sees_cuda", lambda: False)
     assert load_backend(tiny_half).name == "onnx"
     assert load_backend(tiny_half, device="cpu", threads=1).name == "onnx"
     without_graphs = make_tiny_model_folder(tmp_path / "plain")
@@ -202,7 +202,7 @@ TORCH_FREE_SCRIPT = (
     + """
 import mcm_ldm_core.model_files, mcm_ldm_core.pipeline, mcm_ldm_core.runtime  # noqa: E401
 assert "torch" not in sys.modules
-from mcm_ldm_core.cli import main
+from mcm_ldm_core.commands.cli import main
 from mcm_ldm_core.runtime import BackendError, load_backend
 try:
     load_backend(backend="torch")

@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from mcm_ldm_core.cli import EXIT_USER_ERROR, main
+from mcm_ldm_core.commands.cli import EXIT_USER_ERROR, main
 from mcm_ldm_core.demo_clip import demo_walk
 from mcm_ldm_core.model_files import DEFAULT_MODEL_DIR, ModelFolder, write_manifest
 from mcm_ldm_core.pipeline import StyleTransferSession
@@ -77,7 +77,7 @@ def test_fold_constant_weights_keeps_what_the_graph_computes() -> None:
     ort = pytest.importorskip("onnxruntime")
     from onnx import TensorProto, helper, numpy_helper
 
-    from mcm_ldm_core.onnx_int8 import fold_constant_weights
+    from mcm_ldm_core.onnx_tools.int8 import fold_constant_weights
 
     weight = np.random.default_rng(0).standard_normal((5, 3)).astype(np.float16)  # (out, in), as torch stores it
     nodes = [helper.make_node("Cast", ["w16"], ["w32"], to=TensorProto.FLOAT),

@@ -11,13 +11,14 @@ from pathlib import Path
 
 import pytest
 
-from mcm_ldm_core.bench_command import add_bench_parser
-from mcm_ldm_core.cli import CommandError, build_parser
+from mcm_ldm_core.commands.bench import add_bench_parser
+from mcm_ldm_core.commands.cli import build_parser
+from mcm_ldm_core.commands.errors import CommandError
+from mcm_ldm_core.commands.transfer import sampling_options
 from mcm_ldm_core.config import ModelConfig, load_config
 from mcm_ldm_core.evaluation.evaluator import DEFAULT_ROW, OURS_ROWS
 from mcm_ldm_core.model_files import ModelFolder
 from mcm_ldm_core.options import GUIDANCE_LIMITS, OptionsError, SamplingOptions, sampling_ranges, steps_to_run
-from mcm_ldm_core.transfer_command import sampling_options
 
 REPO = Path(__file__).resolve().parents[2]
 

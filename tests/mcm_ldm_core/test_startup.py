@@ -7,7 +7,7 @@ import sys
 
 import pytest
 
-from mcm_ldm_core.runtime.backend import cuda_driver_present
+from mcm_ldm_core.runtime.loading import cuda_driver_present
 
 
 @pytest.mark.skipif(cuda_driver_present(), reason="an NVIDIA driver is installed here: auto may rightly ask torch")

@@ -15,7 +15,8 @@ import pytest
 import torch
 from safetensors.torch import load_file
 
-from mcm_ldm_core.cli import CommandError
+from mcm_ldm_core.commands.errors import CommandError
+from mcm_ldm_core.commands.train import add_train_parser, train
 from mcm_ldm_core.config import CONFIG_DIR, load_config
 from mcm_ldm_core.data import DEFAULT_SKELETON, FORMAT_VERSION, ClipRecord, Dataset, DatasetError, build_dataset
 from mcm_ldm_core.diffusion import add_noise as add_noise_numpy
@@ -23,9 +24,8 @@ from mcm_ldm_core.diffusion import scaled_linear_alphas_cumprod
 from mcm_ldm_core.motion import FEATURE_DIM, Normalizer, features_from_joints
 from mcm_ldm_core.networks import MCMLDM, MotionVAE, StyleEncoder
 from mcm_ldm_core.training import TrainingError
-from mcm_ldm_core.training.commands import add_train_parser, train
 from mcm_ldm_core.training.stages import add_noise, knn_accuracy, supervised_contrastive_loss
-from mcm_ldm_core.training.windows import ClipWindows, Labels, crop, style_label, tile_starts
+from mcm_ldm_core.windows import ClipWindows, Labels, crop, style_label, tile_starts
 from retarget import quaternion as quat
 from retarget import smpl22
 from tests.data_helpers import MISSING_DATA_REASON, extract_sample_clips

@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from mcm_ldm_core.cli import EXIT_USER_ERROR, main
+from mcm_ldm_core.commands.cli import EXIT_USER_ERROR, main
 from mcm_ldm_core.demo_clip import demo_walk
 from mcm_ldm_core.model_files import write_manifest
 from retarget.bvh import read_bvh
@@ -199,7 +199,7 @@ def test_the_strength_changes_the_result_and_refuses_bad_values(tiny_model: Path
 
 
 def test_timings_name_the_benchs_stages(tiny_model: Path, walk_npy: Path, tmp_path: Path, capsys) -> None:
-    from mcm_ldm_core.bench_command import STAGES
+    from mcm_ldm_core.commands.bench import STAGES
 
     assert main(transfer_args(tiny_model, walk_npy, tmp_path / "t.bvh", "--style-preset", "elderly", "--timings")) == 0
     line = next(x for x in capsys.readouterr().err.splitlines() if x.startswith("timings (ms): "))

@@ -12,12 +12,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from mcm_ldm_core.cli import main
+from mcm_ldm_core.commands.cli import main
 from mcm_ldm_core.demo_clip import FPS as WALK_FPS
 from mcm_ldm_core.demo_clip import demo_walk
-from mcm_ldm_core.smpl_bvh import smpl22_clip
 from retarget.bvh import BVHClip, read_bvh, write_bvh
 from retarget.resample import resample_linear, resampled_times_s
+from retarget.smpl_clip import smpl22_clip
 from tests.mcm_ldm_core.test_pipeline import make_tiny_model_folder
 
 # (nominal rate, the Frame Time a BVH exporter writes for it): 1001/30000, 1001/24000, 1001/60000 s, rounded

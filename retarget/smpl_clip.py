@@ -14,12 +14,12 @@ from __future__ import annotations
 
 import numpy as np
 
-from retarget import quaternion as quat
-from retarget import smpl22
-from retarget.bvh import BVHClip, BVHSkeleton
-from retarget.bvh_smpl import rig_from_bvh
-from retarget.mapping import JointMap
-from retarget.retarget import from_smpl22
+from . import quaternion as quat
+from . import smpl22
+from .bvh import BVHClip, BVHSkeleton
+from .bvh_smpl import rig_from_bvh
+from .mapping import JointMap
+from .retarget import from_smpl22
 
 UNITS_TO_M = 0.01  # the skeleton is written in centimetres
 ROOT_CHANNELS = ("Xposition", "Yposition", "Zposition", "Zrotation", "Xrotation", "Yrotation")

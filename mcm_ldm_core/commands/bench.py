@@ -43,17 +43,16 @@ from pathlib import Path
 
 import numpy as np
 
-
-from .cli import CommandError
-from .demo_clip import demo_walk
-from .files import write_atomically
-from .model_files import ModelFolder
-from .motion import FPS
-from .options import OptionsError, SamplingOptions, check_threads
-from .pipeline import StyleTransferSession, transfer_pairs
-from .transfer_command import TIMING_STAGES, ContentClip, stage_seconds, write_result
-from .runtime.backend import Backend, BackendError, load_backend
-from .runtime.onnx_backend import has_onnx_files
+from ..demo_clip import demo_walk
+from ..files import write_atomically
+from ..model_files import ModelFolder
+from ..motion import FPS
+from ..options import OptionsError, SamplingOptions, check_threads
+from ..pipeline import StyleTransferSession, transfer_pairs
+from ..runtime import Backend, BackendError, load_backend
+from ..runtime.onnx_backend import has_onnx_files
+from .errors import CommandError
+from .transfer import TIMING_STAGES, ContentClip, stage_seconds, write_result
 
 CONTENT_FRAMES = 196  # HumanML3D's longest clip (9.8 s at 20 fps)
 COLD_START_FRAMES = 273  # the clip of the cold-start target (13.65 s at 20 fps)
@@ -148,7 +147,7 @@ def batched_transfer(backend: Backend, model: ModelFolder, content: np.ndarray, 
 def validation_pairs(dataset_dir: Path | None, count: int) -> list[tuple[str, np.ndarray, str, np.ndarray]]:
     """``count`` (content name, joints, style name, joints) pairs: content = a validation clip in style ``normal``,
     style = a validation clip in another style, cycling through contents and styles in name order."""
-    from .data import Dataset, DatasetError, default_dataset_dir
+    from ..data import Dataset, DatasetError, default_dataset_dir
 
     try:
         dataset = Dataset.load(dataset_dir or default_dataset_dir())
@@ -258,8 +257,8 @@ def sampling_peak(model: ModelFolder, backends: dict[str, Backend], latency: Lat
     except ImportError:
         return {}
     from .bench_peak import gemm_peak_gflops, step_gflop
-    from .options import steps_to_run
-    from .pipeline import window_starts
+    from ..options import steps_to_run
+    from ..pipeline import window_starts
 
     defaults = SamplingOptions.defaults(model.config)
     windows = len(window_starts(CONTENT_FRAMES - 1, model.config.window))

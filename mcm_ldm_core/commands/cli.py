@@ -13,11 +13,9 @@ from pathlib import Path
 
 from retarget.canonical import SKELETONS
 
+from .errors import CommandError
+
 EXIT_USER_ERROR = 2
-
-
-class CommandError(Exception):
-    """A one-line error for the user; the command exits with code 2."""
 
 
 # ---------------------------------------------------------------------------------------------------------------
@@ -48,7 +46,7 @@ def _add_data(subparsers: argparse._SubParsersAction) -> None:
 
 
 def _run_data_build(args: argparse.Namespace) -> int:
-    from .data import DatasetError, build_dataset, default_dataset_dir
+    from ..data import DatasetError, build_dataset, default_dataset_dir
 
     out_dir = args.out or default_dataset_dir()
     try:
@@ -76,8 +74,8 @@ def _add_preview(subparsers: argparse._SubParsersAction) -> None:
 
 
 def _run_preview(args: argparse.Namespace) -> int:
-    from .motion_io import FPS, MotionFileError, load_motion
-    from .preview import PreviewClip, render_preview
+    from ..motion_io import FPS, MotionFileError, load_motion
+    from ..preview import PreviewClip, render_preview
 
     labels = args.labels.split(",") if args.labels else [p.name for p in args.inputs]
     if len(labels) != len(args.inputs):
@@ -103,11 +101,11 @@ def _run_preview(args: argparse.Namespace) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from .bench_command import add_bench_parser  # these modules import CommandError from here
-    from .evaluation.command import add_eval_parser
-    from .export_command import add_export_parser
-    from .training.commands import add_train_parser
-    from .transfer_command import add_demo_parser, add_transfer_parser
+    from .bench import add_bench_parser
+    from .evaluate import add_eval_parser
+    from .export import add_export_parser
+    from .train import add_train_parser
+    from .transfer import add_demo_parser, add_transfer_parser
 
     parser = argparse.ArgumentParser(
         prog="mcm-ldm",
@@ -128,7 +126,7 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
-    from .model_files import ModelNotFoundError
+    from ..model_files import ModelNotFoundError
 
     def one_line_warning(message, category, filename, lineno, file=None, line=None) -> None:  # noqa: ANN001
         print(f"mcm-ldm {args.command}: warning: {message}", file=sys.stderr)

@@ -1,6 +1,6 @@
-"""Build the Blender extension: ``python -m addon.build --out DIR [--split-platforms]``.
+"""Build the Blender extension: ``python scripts/build_addon.py --out DIR [--split-platforms]``.
 
-The extension is ``addon/`` (its package root, without this build script and the benchmarks), the manifest, and
+The extension is ``addon/`` (its package root, without benchmarks: ``bench_*.py``), the manifest, and
 ``./wheels/``: this repository's pure-Python wheel (both packages, the model's weights and ONNX graphs) and
 onnxruntime's wheels for every target platform and Python with their pure-Python dependencies; never numpy (Blender
 ships it). Downloaded wheels are cached in ``build/extension-wheels/`` (git-ignored). The zip is written by, and
@@ -24,8 +24,7 @@ from pathlib import Path
 REPO_ROOT = Path(__file__).resolve().parent.parent
 MANIFEST = REPO_ROOT / "blender_manifest.toml"
 CACHE_DIR = REPO_ROOT / "build" / "extension-wheels"
-EXCLUDED = {"build.py"}  # repository tooling, not part of the extension
-EXCLUDED_PREFIXES = ("bench_",)
+EXCLUDED_PREFIXES = ("bench_",)  # benchmarks, not part of the extension
 
 ONNXRUNTIME = "onnxruntime==1.32.0"
 PURE_DEPENDENCIES = ("flatbuffers", "packaging", "protobuf", "tqdm")  # onnxruntime's and ours, numpy excepted
@@ -116,7 +115,7 @@ def _manifest_text(wheel_names: list[str], platforms: list[str]) -> str:
 def stage(folder: Path, wheels: list[Path], platforms: list[str]) -> None:
     """Lay out the extension's source folder: the add-on package, the manifest and ``wheels/``."""
     for source in sorted((REPO_ROOT / "addon").glob("*.py")):
-        if source.name not in EXCLUDED and not source.name.startswith(EXCLUDED_PREFIXES):
+        if not source.name.startswith(EXCLUDED_PREFIXES):
             shutil.copy2(source, folder / source.name)
     (folder / "wheels").mkdir()
     for wheel in wheels:
@@ -158,7 +157,8 @@ def build(out_dir: Path, *, platforms: list[str], pythons: list[str], split_plat
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m addon.build", description="Build the Blender extension zip.")
+    parser = argparse.ArgumentParser(prog="python scripts/build_addon.py",
+                                     description="Build the Blender extension zip.")  # fmt: skip
     parser.add_argument("--out", required=True, type=Path, help="output folder")
     parser.add_argument("--split-platforms", action="store_true", help="one zip per platform")
     parser.add_argument("--platforms", default=",".join(PLATFORMS), help="comma-separated Blender platforms")

@@ -20,15 +20,15 @@ from retarget.bvh import BVHClip, read_bvh, write_bvh
 from retarget.bvh_smpl import guess_units_to_m, smpl22_to_bvh
 from retarget.mapping import MappingError
 from retarget.retarget import RetargetError
+from retarget.smpl_clip import smpl22_clip
 
-from .cli import CommandError
-from .files import write_atomically
-from .model_files import ModelFolder
-from .motion_io import FPS, MotionFileError, load_motion
-from .options import BACKENDS, DEVICES, PRECISIONS, TRAJECTORIES, OptionsError, SamplingOptions
-from .pipeline import MIN_CONTENT_FRAMES, StyleTransferSession, TransferResult, mix_weights, preset_embedding
-from .runtime.backend import BackendError, load_backend
-from .smpl_bvh import smpl22_clip
+from ..files import write_atomically
+from ..model_files import ModelFolder
+from ..motion_io import FPS, MotionFileError, load_motion
+from ..options import BACKENDS, DEVICES, PRECISIONS, TRAJECTORIES, OptionsError, SamplingOptions
+from ..pipeline import MIN_CONTENT_FRAMES, StyleTransferSession, TransferResult, mix_weights, preset_embedding
+from ..runtime import BackendError, load_backend
+from .errors import CommandError
 
 FEATURES_SUFFIX = "_263.npy"
 DEMO_PREVIEW_SIZE_PX = 240
@@ -330,8 +330,8 @@ def add_demo_parser(subparsers: argparse._SubParsersAction) -> None:
 
 
 def run_demo(args: argparse.Namespace) -> int:
-    from .demo_clip import demo_walk
-    from .preview import PreviewClip, render_preview
+    from ..demo_clip import demo_walk
+    from ..preview import PreviewClip, render_preview
 
     model = _load_model(args.model)
     options = sampling_options(args, model)

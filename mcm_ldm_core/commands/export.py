@@ -7,8 +7,8 @@ import argparse
 import sys
 from pathlib import Path
 
-from .cli import CommandError
-from .model_files import DEFAULT_MODEL_DIR, ModelNotFoundError, pack_model_folder
+from ..model_files import DEFAULT_MODEL_DIR, ModelNotFoundError, pack_model_folder
+from .errors import CommandError
 
 
 def add_export_parser(subparsers: argparse._SubParsersAction) -> None:
@@ -39,7 +39,7 @@ def _run_export_model(args: argparse.Namespace) -> int:
 
 
 def _run_export_onnx(args: argparse.Namespace) -> int:
-    from .onnx_export import ExportError, export_onnx
+    from ..onnx_tools.export import ExportError, export_onnx
 
     model_dir = DEFAULT_MODEL_DIR if args.model == "default" else Path(args.model)
     out_dir = args.out if args.out is not None else model_dir

@@ -1,4 +1,5 @@
-"""Training windows: fixed-length crops of normalised feature rows, label vocabularies, balanced sampling, pairing.
+"""Training windows: fixed-length crops of normalised feature rows, label vocabularies, balanced sampling, pairing
+(the training stages' batches; the evaluation's clips, pairs and classifier windows read the same labels and crops).
 
 Every network sees windows of ``window`` feature rows (config). A clip with at least ``window`` rows gives random
 crops; a shorter clip is padded by repeating its last row (many part-1 clips are short, and they are kept).
@@ -23,7 +24,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..data import ClipRecord, Dataset
+from .data import ClipRecord, Dataset
 
 STYLE_ALIASES = {  # part-1 name -> the part-2 name of the same style
     "old": "elderly",

@@ -21,8 +21,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .files import write_atomically
-from .runtime.onnx_backend import SAMPLING_GRAPHS, graph_file
+from ..files import write_atomically
+from ..runtime.onnx_backend import SAMPLING_GRAPHS, graph_file
 
 
 # What stands between a weight and its matrix product in our graphs (Unsqueeze: of a Slice's constant bounds).

@@ -15,6 +15,7 @@ from typing import Any
 
 from ..data import default_dataset_dir
 from ..options import BACKENDS, DEVICES
+from .errors import CommandError
 
 DEFAULT_PAIRS, QUICK_PAIRS = 100, 6
 REFERENCE_PER_CELL, QUICK_REFERENCE_PER_CELL = 8, 2
@@ -51,8 +52,6 @@ def add_eval_parser(subparsers: argparse._SubParsersAction) -> None:
 
 
 def _ablations(specs: list[str]) -> dict[str, Path]:
-    from ..cli import CommandError
-
     out = {}
     for spec in specs:
         label, sep, folder = spec.partition("=")
@@ -75,9 +74,8 @@ def weight_digests(model: Path | None) -> dict[str, str]:
 
 
 def run_eval(args: argparse.Namespace) -> int:
-    from ..cli import CommandError
-    from .clips import EvalDataError
-    from .networks_io import EvalModelError
+    from ..evaluation.clips import EvalDataError
+    from ..evaluation.networks_io import EvalModelError
 
     try:
         report = evaluate(args)
@@ -96,10 +94,8 @@ def evaluate(args: argparse.Namespace) -> dict[str, Any]:
 
     from tqdm import tqdm
 
-    from ..model_files import ModelFolder
-    from ..runtime.onnx_backend import has_onnx_files
-    from .clips import EvalDataError, open_clips
-    from .evaluator import (
+    from ..evaluation.clips import EvalDataError, open_clips
+    from ..evaluation.evaluator import (
         BASELINE_ROW,
         DEFAULT_ROW,
         Evaluator,
@@ -109,9 +105,11 @@ def evaluate(args: argparse.Namespace) -> dict[str, Any]:
         full_rows,
         quick_rows,
     )
-    from .networks_io import EVAL_MODEL_DIR, AdaINTransfer, MotionClassifiers
-    from .pairs import Pair, make_pairs, reference_clips
-    from .report import plot_tradeoff, quality_bar, write_preview, write_report
+    from ..evaluation.networks_io import EVAL_MODEL_DIR, AdaINTransfer, MotionClassifiers
+    from ..evaluation.pairs import Pair, make_pairs, reference_clips
+    from ..evaluation.report import plot_tradeoff, quality_bar, write_preview, write_report
+    from ..model_files import ModelFolder
+    from ..runtime.onnx_backend import has_onnx_files
 
     started = time.perf_counter()
     ablations = {} if args.quick else _ablations(args.ablation)
@@ -154,7 +152,7 @@ def evaluate(args: argparse.Namespace) -> dict[str, Any]:
     summaries = [r.summary(pairs, reference_embeddings) for r in results]
     families = {}
     if not args.quick:
-        from .families import evaluate_families
+        from ..evaluation.families import evaluate_families
 
         print("eval: rig families (self-transfer, cross-family style transfer) ...", file=sys.stderr)
         families = evaluate_families(evaluator.session("ours"), clips, classifiers, args.source, args.split,

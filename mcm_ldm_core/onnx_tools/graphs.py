@@ -25,7 +25,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
-from .networks import MCMLDM, Denoiser, DenoiserBlock, MotionVAE, StyleEncoder, modulate
+from ..networks import MCMLDM, Denoiser, DenoiserBlock, MotionVAE, StyleEncoder, modulate
 
 CONTRIB_DOMAIN = "com.microsoft"
 

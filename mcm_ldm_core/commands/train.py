@@ -20,7 +20,8 @@ from pathlib import Path
 from typing import Any
 
 from ..options import DEVICES
-from . import TrainingError
+from ..training import TrainingError
+from .errors import CommandError
 
 STAGE_NAMES = ("vae", "style", "ldm", "distill", "classifier", "baseline")
 EVAL_STAGE_NAMES = ("classifier", "baseline")  # trained with an evaluation configuration
@@ -64,7 +65,6 @@ def add_train_parser(subparsers: argparse._SubParsersAction) -> None:
 
 
 def run_train(args: argparse.Namespace) -> int:
-    from ..cli import CommandError
     from ..config import ConfigError
     from ..data import DatasetError
 
@@ -125,9 +125,10 @@ def train(
     from ..config import load_config
     from ..data import Dataset, default_dataset_dir
     from ..evaluation.config import load_eval_config
-    from .loop import RunFolder, RunInfo, seed_everything, train_stage
-    from .stages import build_stage, check_inputs
-    from .windows import ClipWindows, Labels, group_key
+    from ..training.loop import RunFolder, RunInfo, seed_everything, train_stage
+    from ..training.registry import build_stage
+    from ..training.stages import check_inputs
+    from ..windows import ClipWindows, Labels, group_key
 
     if stage not in STAGE_NAMES:
         raise TrainingError(f"unknown stage {stage!r}; known: {', '.join(STAGE_NAMES)}")

@@ -15,8 +15,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .model_files import ModelFolder
-from .runtime.onnx_backend import SAMPLING_GRAPHS, graph_file, session_options
+from ..model_files import ModelFolder
+from ..runtime.onnx_backend import SAMPLING_GRAPHS, graph_file, session_options
 
 PEAK_SIZE = 1024  # M = N = K of the measured GEMM
 PEAK_REPEATS = 10  # the best of this many products

@@ -1,7 +1,7 @@
 """Export a model folder's networks to ONNX graphs whose weights stay in the folder's ``*.safetensors`` files.
 
 Six graphs (opset 17 plus onnxruntime's ``com.microsoft`` operators, traced by the legacy TorchScript exporter from
-the modules of :mod:`mcm_ldm_core.onnx_graphs`), one per network call of the transfer pipeline:
+the modules of :mod:`mcm_ldm_core.onnx_tools.graphs`), one per network call of the transfer pipeline:
 
 ======================  ==========================================================  ===================
 file                    inputs -> outputs (B = batch, W = ``config.window``)        weights
@@ -31,7 +31,7 @@ weights are stored as float16 initializers followed by a ``Cast`` to float32 in 
 with exactly the same float32 weights. Exporting needs torch and the onnx package; running the graphs needs neither.
 
 The export also writes int8 versions of the sampling graphs (``denoiser_int8.onnx``, ``content_encoder_int8.onnx``;
-:mod:`mcm_ldm_core.onnx_int8`), which embed their weights: the ONNX backend's faster ``precision="int8"``.
+:mod:`mcm_ldm_core.onnx_tools.int8`), which embed their weights: the ONNX backend's faster ``precision="int8"``.
 """
 
 from __future__ import annotations
@@ -47,8 +47,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .files import write_atomically
-from .model_files import (
+from ..files import write_atomically
+from ..model_files import (
     LDM_WEIGHTS_FILE,
     MODEL_FOLDER_FILES,
     STYLE_WEIGHTS_FILE,
@@ -57,9 +57,9 @@ from .model_files import (
     ModelNotFoundError,
     write_manifest,
 )
-from .onnx_int8 import write_int8_graphs
-from .runtime.backend import PRECISIONS
-from .runtime.onnx_backend import ONNX_FILES, WEIGHTS_METADATA_KEY, graph_file, safetensors_header_digest
+from ..options import PRECISIONS
+from ..runtime.onnx_backend import ONNX_FILES, WEIGHTS_METADATA_KEY, graph_file, safetensors_header_digest
+from .int8 import write_int8_graphs
 
 OPSET = 17
 _NET_PREFIX = "net."  # the traced modules hold their network as ``self.net``
@@ -206,7 +206,7 @@ def export_onnx(model: str | Path | None, out_dir: str | Path,
 
     ``out_dir`` becomes a complete model folder: when it is not ``model`` itself, the model's files (configuration,
     statistics, presets, weights) are copied there first, since the graphs read their weights from the
-    safetensors files beside them. Then the int8 versions of the sampling graphs (:mod:`mcm_ldm_core.onnx_int8`),
+    safetensors files beside them. Then the int8 versions of the sampling graphs (:mod:`mcm_ldm_core.onnx_tools.int8`),
     and last the folder's ``MANIFEST.json`` (:func:`~mcm_ldm_core.model_files.write_manifest`). Returns the
     ``.onnx`` files written; ``progress(name)`` is called per graph.
     """
@@ -215,8 +215,8 @@ def export_onnx(model: str | Path | None, out_dir: str | Path,
         import torch
     except ImportError as error:
         raise ExportError(f"ONNX export needs torch and onnx (pip install 'mcm-ldm[train]' onnx): {error}") from None
-    from .onnx_graphs import CONTRIB_DOMAIN, graph_modules
-    from .runtime.torch_backend import TorchBackend
+    from ..runtime.torch_backend import TorchBackend
+    from .graphs import CONTRIB_DOMAIN, graph_modules
 
     folder = ModelFolder.load(model, warn_unverified=False)  # often a training run, which has no manifest
     assert folder.path is not None
