@@ -24,6 +24,7 @@ from pathlib import Path
 REPO_ROOT = Path(__file__).resolve().parent.parent
 MANIFEST = REPO_ROOT / "blender_manifest.toml"
 CACHE_DIR = REPO_ROOT / "build" / "extension-wheels"
+SETUPTOOLS_BUILD_LIB = REPO_ROOT / "build" / "lib"  # setuptools' copy of the packages (git-ignored, like all of build/)
 EXCLUDED_PREFIXES = ("bench_",)  # benchmarks, not part of the extension
 
 ONNXRUNTIME = "onnxruntime==1.32.0"
@@ -65,9 +66,11 @@ def blender_ext_script() -> Path:
 
 
 def own_wheel(out_dir: Path) -> Path:
-    """This repository's pure-Python wheel, freshly built."""
+    """This repository's pure-Python wheel, freshly built: from an emptied ``build/lib``, since setuptools packs
+    whatever an earlier build left there (a module since moved or deleted would ship again)."""
     for old in out_dir.glob("mcm_ldm-*.whl"):
         old.unlink()
+    shutil.rmtree(SETUPTOOLS_BUILD_LIB, ignore_errors=True)
     _run([sys.executable, "-m", "pip", "wheel", "-q", "--no-deps", "-w", str(out_dir), str(REPO_ROOT)], "pip wheel")
     (wheel,) = out_dir.glob("mcm_ldm-*-py3-none-any.whl")
     return wheel

@@ -3,6 +3,7 @@ own process and asserts on what the scenario read back from the scene."""
 
 from __future__ import annotations
 
+import io
 import json
 import subprocess
 import sys
@@ -11,6 +12,7 @@ from pathlib import Path
 
 import pytest
 from tests.addon.blender_helpers import REPO_ROOT, older_blender_python, run_scenario
+from tests.test_packaging import source_modules
 
 pytestmark = pytest.mark.blender
 
@@ -186,10 +188,13 @@ def test_built_extension_layout(light_extension: Path) -> None:
     with zipfile.ZipFile(light_extension) as archive:
         names = set(archive.namelist())
         manifest = archive.read("blender_manifest.toml").decode()
+        (own_wheel,) = (n for n in names if n.startswith("wheels/mcm_ldm-0.1.0-py3-none-any"))
+        with zipfile.ZipFile(io.BytesIO(archive.read(own_wheel))) as wheel:
+            bundled = {n for n in wheel.namelist() if n.endswith(".py")}
     assert {"__init__.py", "animdata.py", "job.py", "blender_manifest.toml"} <= names
     assert {n for n in names if n.endswith(".py")} == {p.name for p in (REPO_ROOT / "addon").glob("*.py")}
+    assert bundled == source_modules()  # every module of both packages, subpackages too, and no stale copy
     wheels = sorted(n for n in names if n.startswith("wheels/"))
-    assert any(n.startswith("wheels/mcm_ldm-0.1.0-py3-none-any") for n in wheels)
     assert any(n.startswith("wheels/onnxruntime-") and "cp311" in n for n in wheels)
     assert not any("numpy" in n for n in wheels)
     assert 'id = "mcm_ldm_style_transfer"' in manifest and 'platforms = ["linux-x64"]' in manifest
