@@ -103,6 +103,7 @@ def _run_preview(args: argparse.Namespace) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from .batch_command import add_batch_parser
     from .bench_command import add_bench_parser  # these modules import CommandError from here
     from .evaluation.command import add_eval_parser
     from .export_command import add_export_parser
@@ -116,6 +117,7 @@ def build_parser() -> argparse.ArgumentParser:
     subparsers = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     add_demo_parser(subparsers)
     add_transfer_parser(subparsers)
+    add_batch_parser(subparsers)
     _add_data(subparsers)
     _add_preview(subparsers)
     add_train_parser(subparsers)
