@@ -104,6 +104,61 @@ def scenario_scenes(out: dict, content: str) -> None:
         operators.TRANSFER_RUNNING.clear()
 
 
+ROTATION_MODES = ("QUATERNION", "AXIS_ANGLE", "XYZ", "XZY", "YXZ", "YZX", "ZXY", "ZYX")
+
+
+def _rekeyed(bpy, obj, action, mode: str, frames: range, source_mode: str):
+    """A copy of ``action`` (keyed in ``source_mode``) over ``frames`` with every bone in rotation ``mode`` (the same
+    pose on every frame)."""
+    from addon import animdata
+
+    for bone in obj.pose.bones:  # a bone plays only the channels of its own mode
+        bone.rotation_mode = source_mode
+    animdata.assign(obj, action)
+    poses = []
+    for frame in frames:
+        bpy.context.scene.frame_set(frame)
+        poses.append({b.name: b.matrix_basis.copy() for b in obj.pose.bones})
+    rekeyed = bpy.data.actions.new(f"walk_{mode.lower()}")
+    animdata.assign(obj, rekeyed)
+    path = {"QUATERNION": "rotation_quaternion", "AXIS_ANGLE": "rotation_axis_angle"}.get(mode, "rotation_euler")
+    for bone in obj.pose.bones:
+        bone.rotation_mode = mode
+    for frame, pose in zip(frames, poses):
+        for bone in obj.pose.bones:
+            bone.matrix_basis = pose[bone.name]
+            bone.keyframe_insert(path, frame=frame)
+            bone.keyframe_insert("location", frame=frame)
+    return rekeyed
+
+
+def scenario_rotation_modes(out: dict, content: str) -> None:
+    """The content keyed in each rotation mode: read the same, and the result keyed in the bones' own mode."""
+    import bpy
+
+    from scenarios import _import_bvh, _register_repo_addon
+
+    _register_repo_addon()
+    from addon import animdata
+
+    walker = _import_bvh(content, "walk", scale=0.01)
+    walk = bpy.data.actions["walk"]
+    start = int(walk.frame_range[0])
+    frames = range(start, start + 40)
+    source_mode = walker.pose.bones[0].rotation_mode  # the importer's (the BVH channel order)
+    for mode in ROTATION_MODES:
+        action = _rekeyed(bpy, walker, walk, mode, frames, source_mode)
+        attempt = _attempt(bpy, content_object="walk", content_action=action.name, style_preset="elderly", steps=3,
+                           output_name=f"result_{mode.lower()}")  # fmt: skip
+        result = bpy.data.actions.get(f"result_{mode.lower()}")
+        paths = sorted({fc.data_path.rsplit(".", 1)[-1] for fc in animdata.fcurves(result)
+                        if ".rotation" in fc.data_path}) if result else []  # fmt: skip
+        out[mode] = {"result": attempt["result"], "message": attempt["message"], "paths": paths,
+                     "modes": sorted({b.rotation_mode for b in walker.pose.bones}),
+                     "content_joints": _smpl22(bpy, walker, action),
+                     "result_joints": _smpl22(bpy, walker, result) if result else None}  # fmt: skip
+
+
 if __name__ == "__main__":
     sys.path.insert(0, str(REPO_ROOT))
     from scenarios import main  # the runner of tests/addon/scenarios.py, beside this file

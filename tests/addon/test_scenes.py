@@ -51,3 +51,26 @@ def test_linked_armatures_are_refused_and_overrides_written(scenes: dict) -> Non
 def test_a_second_transfer_while_one_runs_is_refused(scenes: dict) -> None:
     _refused(scenes["while_running"], "already running")
     assert scenes["live_while_running"] is not None and "already running" in scenes["live_while_running"]
+
+
+@pytest.fixture(scope="module")
+def rotation_modes(blender_python: str, clip_paths: dict[str, Path], tmp_path_factory: pytest.TempPathFactory
+                   ) -> dict:  # fmt: skip
+    return run_scenario(blender_python, "rotation_modes", clip_paths["walk"], script=HERE / "scene_scenarios.py",
+                        tmp_path=tmp_path_factory.mktemp("modes"))  # fmt: skip
+
+
+@pytest.mark.parametrize("mode", ["QUATERNION", "AXIS_ANGLE", "XYZ", "XZY", "YXZ", "YZX", "ZXY", "ZYX"])
+def test_every_rotation_mode_is_read_and_written_in_the_bones_own_mode(rotation_modes: dict, mode: str) -> None:
+    """The content keyed in ``mode`` reads as the same motion (within 1 mm of the quaternion keys), and the result
+    is keyed in that mode: quaternion, axis-angle or the Euler order, never converted."""
+    out = rotation_modes[mode]
+    assert out["result"] == ["FINISHED"], out["message"]
+    assert out["modes"] == [mode]
+    expected = {"QUATERNION": ["rotation_quaternion"], "AXIS_ANGLE": ["rotation_axis_angle"]}.get(mode,
+                                                                                                  ["rotation_euler"])
+    assert out["paths"] == expected
+    reference = np.array(rotation_modes["QUATERNION"]["content_joints"])
+    np.testing.assert_allclose(np.array(out["content_joints"]), reference, atol=1e-3)
+    np.testing.assert_allclose(np.array(out["result_joints"]), np.array(rotation_modes["QUATERNION"]["result_joints"]),
+                               atol=1e-3)  # fmt: skip
