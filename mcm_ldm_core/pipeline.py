@@ -55,6 +55,7 @@ from .motion import (
     joints_from_features,
 )
 from .runtime.backend import Backend, load_backend
+from .treadmill import treadmill_travel
 
 MIN_CONTENT_FRAMES = 10  # 0.5 s at 20 fps: the shortest content clip accepted (joints; features: one row fewer)
 WINDOW_OVERLAP = 0.25  # share of a window overlapping its neighbour when a clip is cut into windows
@@ -221,6 +222,7 @@ class _ContentCondition:
     logvar: np.ndarray  # (K, N, L)
     trajectory_emb: np.ndarray  # (K, D)
     windows: np.ndarray  # (K, W, 263) normalised feature windows
+    treadmill: np.ndarray | None = None  # (T, 3) travel added to an in-place locomotion clip (`treadmill`)
     motion_latent: np.ndarray | None = None  # (K, N, L): VAE mean of the full windows (the SDEdit start), on demand
 
 
@@ -262,8 +264,16 @@ class StyleTransferSession:
     # -- conditions ---------------------------------------------------------------------------------------------
 
     def set_content(self, content: MotionInput) -> None:
-        """Encode the content: joints ``(T, 22, 3)`` (T >= `MIN_CONTENT_FRAMES`) or features ``(T-1, 263)``."""
+        """Encode the content: joints ``(T, 22, 3)`` (T >= `MIN_CONTENT_FRAMES`) or features ``(T-1, 263)``.
+
+        Joints of in-place locomotion (a walk cycle whose root does not travel) are given the travel their feet
+        imply (`treadmill.treadmill_travel`) before encoding, and the result is put back in place."""
         begin = time.perf_counter()
+        treadmill = None
+        if np.ndim(content) == 3:
+            treadmill = treadmill_travel(np.asarray(content))
+            if treadmill is not None:
+                content = np.asarray(content, dtype=np.float32) + treadmill[:, None].astype(np.float32)
         features, joints = _as_features(content, "content")
         if len(features) < MIN_CONTENT_FRAMES - 1:
             raise ValueError(
@@ -286,6 +296,7 @@ class StyleTransferSession:
             logvar=np.asarray(logvar, np.float32),
             trajectory_emb=np.asarray(trajectory_emb, np.float32),
             windows=windows,
+            treadmill=treadmill,
         )
         self._encode_seconds += time.perf_counter() - begin
 
@@ -406,6 +417,8 @@ class StyleTransferSession:
             joints = lock_feet(joints, contacts)
         if content.placement is not None:
             joints = content.placement.to_world(joints)
+        if content.treadmill is not None:  # back in place, as the content was
+            joints = joints - content.treadmill[: len(joints), None].astype(np.float32)
         return TransferResult(features=features, joints=joints.astype(np.float32), contacts=contacts)
 
 
