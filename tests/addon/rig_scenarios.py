@@ -289,6 +289,23 @@ def scenario_round_trip(out: dict, fbx: str) -> None:
         rig_io.animdata.assign(obj, walk)
 
 
+def scenario_cross_rig(out: dict, skeleton: str, *fbx: str) -> None:
+    """One hand-keyed action ("Walk") on several characters (the same bones, other proportions): each read onto
+    SMPL-22 in the convention ``skeleton`` through the add-on's reader, then styled the same way (a preset, one
+    seed) by the pipeline; the content and the result per character, for comparing in SMPL-22."""
+    import bpy
+
+    from addon import job
+    from mcm_ldm_core.pipeline import transfer
+
+    for path in fbx:
+        armature = _import_fbx(path)
+        (walk,) = [a for a in bpy.data.actions if a.name.endswith("Walk")]
+        content = job.smpl22_joints(bpy.context, armature, walk, "content", skeleton)[3]
+        result = transfer(content, "elderly", seed=0, steps=20).joints
+        out[Path(path).stem] = {"content": content.tolist(), "result": result.tolist()}
+
+
 if __name__ == "__main__":
     sys.path.insert(0, str(REPO_ROOT))
     from scenarios import main  # the runner of tests/addon/scenarios.py, beside this file

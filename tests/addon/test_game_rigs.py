@@ -11,6 +11,7 @@ import json
 import tarfile
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from retarget.mapping import detect_mapping, list_presets, load_preset
@@ -175,3 +176,33 @@ def test_quaternius_round_trip_in_both_conventions(
         assert out[f"{skeleton}@20"]["ankle_error_m"] < 0.001, out
         assert out[f"{skeleton}@20"]["joint_error_m"] < 0.005, out
         assert out[f"{skeleton}@24"]["ankle_error_m"] < 0.03, out
+
+
+CROSS_RIG_CHARACTERS = ("Male_Casual", "Female_Dress", "Smooth_Male_Shirt", "Female_TankTop")
+CROSS_RIG_LIMIT_M = {"content": 0.01, "result": 0.03}  # issue "any rig": results within 3 cm between rigs
+
+
+def _root_relative(joints: list) -> np.ndarray:
+    array = np.array(joints)
+    return array - array[:, :1]
+
+
+@pytest.mark.blender
+def test_one_action_on_several_characters_is_read_and_styled_the_same(blender_python: str, characters: Path,
+                                                                       tmp_path: Path) -> None:  # fmt: skip
+    """Cross-rig consistency: the characters' shared Walk, read through the model's skeleton and styled with one
+    preset and seed, agrees between characters in SMPL-22 (root-relative, mean over joints and frames)."""
+    from mcm_ldm_core.model_files import ModelFolder
+
+    skeleton = ModelFolder.load(None).config.skeleton
+    out = _run(blender_python, "cross_rig", skeleton, *(characters / f"{c}.fbx" for c in CROSS_RIG_CHARACTERS),
+               tmp_path=tmp_path)  # fmt: skip
+    figures = {}
+    for kind, limit in CROSS_RIG_LIMIT_M.items():
+        motions = [_root_relative(out[c][kind]) for c in CROSS_RIG_CHARACTERS]
+        frames = min(len(m) for m in motions)
+        pairwise = [np.linalg.norm(a[:frames] - b[:frames], axis=-1).mean()
+                    for i, a in enumerate(motions) for b in motions[i + 1 :]]  # fmt: skip
+        figures[kind] = float(np.mean(pairwise))
+        assert figures[kind] < limit, (kind, figures)
+    (tmp_path / "cross_rig.json").write_text(json.dumps(figures))
