@@ -101,6 +101,7 @@ def _run_preview(args: argparse.Namespace) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from .batch import add_batch_parser
     from .bench import add_bench_parser
     from .evaluate import add_eval_parser
     from .export import add_export_parser
@@ -114,6 +115,7 @@ def build_parser() -> argparse.ArgumentParser:
     subparsers = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     add_demo_parser(subparsers)
     add_transfer_parser(subparsers)
+    add_batch_parser(subparsers)
     _add_data(subparsers)
     _add_preview(subparsers)
     add_train_parser(subparsers)
