@@ -125,6 +125,7 @@ def train(
     from ..config import load_config
     from ..data import Dataset, default_dataset_dir
     from ..evaluation.config import load_eval_config
+    from ..training.distributed import check_stage, from_environment
     from ..training.loop import RunFolder, RunInfo, seed_everything, train_stage
     from ..training.registry import build_stage
     from ..training.stages import check_inputs
@@ -170,8 +171,14 @@ def train(
     limits = {"max_minutes": max_minutes, "max_steps": max_steps}
     train_cfg = dataclasses.replace(train_cfg, **{k: v for k, v in limits.items() if v is not None})
 
-    run.prepare(cfg, dataset.normalizer)
     torch_device = resolve_device(device)
+    ranks, torch_device = from_environment(torch_device)  # several processes under torchrun
+    check_stage(stage, ranks)
+    if not ranks.main:
+        progress, log = False, lambda *_: None
+    if ranks.main:
+        run.prepare(cfg, dataset.normalizer)
+    ranks.agree(False, torch_device)  # the run folder is prepared before any rank reads it
     info = RunInfo(cfg, seed, dataset_dir, len(train_clips), validation_split)
     seed_everything(seed)  # module initialisation is part of the seeded run
     built = build_stage(stage, cfg, train_windows, val_windows, dataset.normalizer, run, torch_device)
@@ -179,4 +186,4 @@ def train(
         if resume:
             raise TrainingError("--init starts a stage from other weights; --resume continues this run: pick one")
         log(f"{stage}: starting from {init_weights(built, Path(init), stage)}")
-    return train_stage(built, train_cfg, run, info, resume=resume, progress=progress, log=log)
+    return train_stage(built, train_cfg, run, info, resume=resume, progress=progress, log=log, ranks=ranks)

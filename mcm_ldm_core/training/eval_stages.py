@@ -59,7 +59,8 @@ class ClassifierStage(Stage):
 
     def loss(self, rng: np.random.Generator, generator: torch.Generator) -> tuple[Tensor, dict[str, float]]:
         clips = self.train.balanced_clips(rng, self.batch_size)
-        x = tensor(self.train.random_windows(clips, rng)[..., CLASSIFIER_DIMS], self.device)
+        x = tensor(self.train.random_windows(clips, rng)[self.rows][..., CLASSIFIER_DIMS], self.device)
+        clips = clips[self.rows]
         content = F.cross_entropy(self.networks.content(x), torch.from_numpy(self.train.content_ids[clips]))
         style = F.cross_entropy(self.networks.style(x), torch.from_numpy(self.train.style_ids[clips]))
         return content + style, {"content_ce": float(content.detach()), "style_ce": float(style.detach())}

@@ -23,6 +23,7 @@ import hashlib
 import io
 import json
 import math
+import os
 import random
 import subprocess
 import time
@@ -45,6 +46,7 @@ from ..files import write_atomically
 from ..model_files import CONFIG_FILE, STATS_FILE, TRAINING_RUN_FILE
 from ..motion import Normalizer
 from . import TrainingError
+from .distributed import Ranks, check_stage
 
 RunConfig = ModelConfig | EvalConfig  # the model's stages train with a ModelConfig, the evaluation stages an EvalConfig
 GRAD_CLIP_NORM = 1.0  # global gradient-norm clip of every stage
@@ -142,6 +144,8 @@ class Stage(ABC):
 
     name: str
     device: torch.device
+    batch_size: int
+    rows: slice = slice(None)  # this process's rows of each batch (training on several processes: `distributed`)
 
     @property
     @abstractmethod
@@ -156,7 +160,8 @@ class Stage(ABC):
     @abstractmethod
     def loss(self, rng: np.random.Generator, generator: torch.Generator) -> tuple[torch.Tensor, dict[str, float]]:
         """The training loss of one batch drawn from ``rng`` (numpy: windows) and ``generator`` (torch, on the
-        stage's device: noise); plus named loss components for the log."""
+        stage's device: noise); plus named loss components for the log. The whole batch is drawn, the loss is that
+        of its rows ``rows``: every process draws the same batch and takes its own share."""
 
     @abstractmethod
     def validate(self) -> Validation:
@@ -247,12 +252,19 @@ def train_stage(
     resume: bool = False,
     progress: bool = True,
     log: Callable[[str], None] = print,
+    ranks: Ranks | None = None,
 ) -> dict[str, Any]:
     """Train ``stage`` until ``train_cfg.max_steps`` steps or ``train_cfg.max_minutes`` (whole stage, across
-    resumes); returns the stage's run.json entry."""
+    resumes); returns the stage's run.json entry (an empty dict on ranks other than 0). ``ranks``: this process
+    among several (`distributed`): it computes its share of each batch, rank 0 alone validates and writes."""
     from tqdm import tqdm
 
     name, device = stage.name, stage.device
+    ranks = ranks or Ranks()
+    check_stage(name, ranks)
+    stage.rows = ranks.rows(stage.batch_size)
+    if not ranks.main:
+        progress, log = False, lambda *_: None
     ckpt_path, log_path = run.checkpoint(name), run.log(name)
     fingerprint = data_fingerprint(info.dataset_dir)
     params = [p for p in stage.trainable.parameters() if p.requires_grad]
@@ -288,7 +300,9 @@ def train_stage(
         raise TrainingError(f"{run.path} already has a {name} checkpoint; pass --resume to continue it, "
                             f"or use another --out")  # fmt: skip
     else:
-        log_path.unlink(missing_ok=True)
+        if ranks.main:
+            log_path.unlink(missing_ok=True)
+    ranks.same_weights(stage.trainable)
 
     average = None
     if train_cfg.ema_decay > 0:
@@ -301,6 +315,8 @@ def train_stage(
         return elapsed_before + time.monotonic() - started
 
     def save_checkpoint() -> None:
+        if not ranks.main:
+            return
         ckpt = {
             "stage": name,
             "config": _config_dict(info.config),
@@ -320,7 +336,9 @@ def train_stage(
         torch.save(ckpt, buffer)
         write_atomically(ckpt_path, lambda tmp: tmp.write_bytes(buffer.getvalue()))
 
-    def validate() -> Validation:
+    def validate() -> Validation | None:
+        if not ranks.main:
+            return None
         stage.trainable.eval()
         with torch.no_grad(), _weights_of(stage.exported, average):
             result = stage.validate()
@@ -342,12 +360,14 @@ def train_stage(
     last_checkpoint = time.monotonic()
     last_validated = step if resume else -1
     val_text = ""
-    with open(log_path, "a") as log_file, tqdm(desc=name, initial=step, unit="step", disable=not progress,
-                                                dynamic_ncols=True) as bar:  # fmt: skip
-        while step < train_cfg.max_steps and elapsed() < max_seconds:
+    log_target = log_path if ranks.main else Path(os.devnull)
+    with open(log_target, "a") as log_file, tqdm(desc=name, initial=step, unit="step", disable=not progress,
+                                                  dynamic_ncols=True) as bar:  # fmt: skip
+        while not ranks.agree(step >= train_cfg.max_steps or elapsed() >= max_seconds, device):
             loss, parts = stage.loss(rng, generator)
             optimizer.zero_grad(set_to_none=True)
             loss.backward()
+            ranks.average_gradients(params)
             torch.nn.utils.clip_grad_norm_(params, GRAD_CLIP_NORM)
             optimizer.step()
             if average is not None:
@@ -363,7 +383,7 @@ def train_stage(
             if step % train_cfg.val_every_steps == 0:
                 result = validate()
                 last_validated = step
-                val_text = f"{result.loss:.4f}"
+                val_text = f"{result.loss:.4f}" if result is not None else ""
             if time.monotonic() - last_checkpoint >= train_cfg.checkpoint_minutes * 60.0:
                 save_checkpoint()
                 last_checkpoint = time.monotonic()
@@ -372,6 +392,8 @@ def train_stage(
         if last_validated != step:
             validate()
         save_checkpoint()
+    if not ranks.main:
+        return {}
 
     # The best weights go into the exported module for finish() (e.g. the style presets).
     from safetensors.torch import load_file

@@ -119,8 +119,10 @@ class VAEStage(Stage):
 
     def loss(self, rng: np.random.Generator, generator: torch.Generator) -> tuple[Tensor, dict[str, float]]:
         feats = tensor(self.train.random_windows(self.train.balanced_clips(rng, self.batch_size), rng), self.device)
-        recon, mu, logvar = self.vae(feats, generator=generator)
-        total, recon_loss, kl = self._objective(recon, feats, mu, logvar)
+        mu, logvar = self.vae.encode(feats[self.rows])
+        eps = torch.randn((len(feats),) + mu.shape[1:], generator=generator, dtype=mu.dtype, device=mu.device)
+        recon = self.vae.decode(mu + torch.exp(0.5 * logvar) * eps[self.rows])  # the reparameterisation trick
+        total, recon_loss, kl = self._objective(recon, feats[self.rows], mu, logvar)
         return total, {"recon": float(recon_loss.detach()), "kl": float(kl.detach())}
 
     def validate(self) -> Validation:
@@ -381,7 +383,8 @@ class LDMStage(Stage):
 
     def loss(self, rng: np.random.Generator, generator: torch.Generator) -> tuple[Tensor, dict[str, float]]:
         content, style, target, paired = self._window_triples(self.train, rng)
-        return self._losses(self._inputs(content, style, target, generator), paired)
+        inputs = self._inputs(content, style, target, generator)
+        return self._losses({key: value[self.rows] for key, value in inputs.items()}, paired[self.rows])
 
     def _validation_batches(self, val: ClipWindows) -> list[tuple[dict[str, Tensor], Tensor]]:
         rng = np.random.default_rng(VALIDATION_SEED)
