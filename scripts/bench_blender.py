@@ -1,6 +1,7 @@
 """Speed of the Blender extension, end to end in Blender (the PyPI bpy module): read the action -> new action written.
 
     python scripts/bench_blender.py [--backend onnx|onnx_int8] [--frames 300] [--steps 50] [--repeat 3] [--threads N]
+                                    [--warm-up]
 
 The content is a real 30 fps Bandai Namco walk cropped to ``--frames`` frames (its action's manual frame range),
 the style another walk, both imported with Blender's own BVH importer (from ``../shared/data``, or ``--content`` /
@@ -43,6 +44,9 @@ def main() -> None:
     parser.add_argument("--threads", type=int, default=0, help="inference threads (0: the runtime's default)")
     parser.add_argument("--content", help="content BVH (default: a real walk from ../shared/data)")
     parser.add_argument("--style", help="style BVH")
+    parser.add_argument("--warm-up", action="store_true",
+                        help="warm the model as the panel does when it is first drawn, wait 3 s, then time the "
+                             "first transfer (the click)")  # fmt: skip
     args = parser.parse_args()
     content, style = _clips(args)
 
@@ -73,6 +77,14 @@ def main() -> None:
     if args.steps is not None:
         settings.steps = args.steps
 
+    if args.warm_up:  # the panel's first draw warms the model off the main thread; the click comes 3 s later
+        from addon import engine
+
+        thread = engine.warm_up_in_background(settings_request(bpy.context).model_dir,
+                                              settings_request(bpy.context).options)  # fmt: skip
+        time.sleep(3.0)
+        if thread is not None:
+            thread.join()
     times = []
     for k in range(args.repeat + 1):
         settings.output_name = f"result_{k}"
@@ -94,7 +106,8 @@ def main() -> None:
     print(f"Blender {bpy.app.version_string}, {backend}, {os.cpu_count()} CPUs, {args.frames} frames at {fps:g} fps "
           f"({args.frames / fps:.1f} s), {request.options.steps} steps, guidance {request.options.guidance}, "
           f"strength {request.options.strength}")  # fmt: skip
-    print(f"transfer_style end to end: first call {times[0]:.2f} s (model loading included), "
+    first = "after the panel's warm-up" if args.warm_up else "model loading included"
+    print(f"transfer_style end to end: first call {times[0]:.2f} s ({first}), "
           f"warm best {min(times[1:]):.2f} s over {args.repeat}")  # fmt: skip
     print(f"warm phases: read + retarget {read_s:.2f} s, inference {infer_s:.2f} s "
           f"(prepare {result.seconds['prepare']:.2f}, denoise {result.seconds['denoise']:.2f}, "
