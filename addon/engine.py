@@ -96,9 +96,9 @@ def _warm_up(model_dir: str, options: SamplingOptions) -> None:
 
     try:
         session = new_session(model_dir, options.replace(steps=WARM_UP_STEPS, strength=1.0))
-        if session.model.style_presets:
-            session.prepare(demo_walk(duration_s=WARM_UP_SECONDS), sorted(session.model.style_presets)[0])
-            session.run()
+        clip = demo_walk(duration_s=WARM_UP_SECONDS)
+        session.prepare(clip, clip)  # a clip as the style, not a preset: every graph's session is created
+        session.run()
     except Exception:  # noqa: BLE001 - a warm-up that fails leaves the error to the transfer that needs it
         return
 

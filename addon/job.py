@@ -127,6 +127,34 @@ def _check_writable(obj: bpy.types.Object) -> None:
                             f"transfer onto that")  # fmt: skip
 
 
+# Constraints that set a bone's rotation whatever its keys say (IK is handled: its controls are keyed to match).
+OVERRIDING_CONSTRAINTS = {
+    "COPY_ROTATION": "Copy Rotation", "COPY_TRANSFORMS": "Copy Transforms", "TRANSFORM": "Transformation",
+    "ACTION": "Action", "ARMATURE": "Armature", "CHILD_OF": "Child Of", "DAMPED_TRACK": "Damped Track",
+    "LOCKED_TRACK": "Locked Track", "TRACK_TO": "Track To", "STRETCH_TO": "Stretch To", "SPLINE_IK": "Spline IK",
+}  # fmt: skip
+
+
+def _check_keyable(obj: bpy.types.Object, joint_map: JointMap) -> None:
+    """A `TransferError` when the mapped bones of the content rig follow constraints that override their rotation
+    (a generated Rigify rig's DEF- bones copy its controls): keys written on them would not show."""
+    driven = {}
+    for bone in joint_map.bones.values():
+        kinds = [OVERRIDING_CONSTRAINTS[c.type] for c in obj.pose.bones[bone].constraints
+                 if c.type in OVERRIDING_CONSTRAINTS and not c.mute and c.influence > 0.0]  # fmt: skip
+        if kinds:
+            driven[bone] = kinds
+    if driven:
+        named = ", ".join(f"{bone} ({', '.join(sorted(set(kinds)))})" for bone, kinds in list(driven.items())[:4])
+        more = f" and {len(driven) - 4} more" if len(driven) > 4 else ""
+        raise TransferError(
+            f"cannot key the content rig {obj.name!r}: its mapped bones follow constraints, so keys on them would "
+            f"not show: {named}{more}. (A generated Rigify rig is animated through its controls, which this version "
+            f"cannot key.) Transfer onto a rig whose mapped bones carry their own keys, or map such bones in the "
+            f"panel's mapping box"
+        )
+
+
 def owner(action: bpy.types.Action, fallback: bpy.types.Object) -> bpy.types.Object:
     """The armature an action belongs to: ``fallback`` when it plays it, else another armature playing it, else
     ``fallback`` when it has every bone the action animates, else an armature that has them, else ``fallback``."""
@@ -210,6 +238,7 @@ def read_job(context: bpy.types.Context, request: Request) -> Job:
     skeleton = session.model.config.skeleton
     rig, joint_map, motion, joints, rest_frame = smpl22_joints(context, content_obj, content_action, "content",
                                                                skeleton)  # fmt: skip
+    _check_keyable(content_obj, joint_map)
     style: list[str | np.ndarray] = []
     if request.style_kind in ("PRESET", "MIX"):
         if request.style_preset not in session.model.style_presets:

@@ -3,3 +3,7 @@
 command line), :mod:`.training`, :mod:`.evaluation` and :mod:`.onnx_tools` (export). It imports ``retarget``, never
 the Blender add-on; inference needs only numpy and onnxruntime.
 """
+
+# The first CPU-load reading of the process, taken as early as possible: by the time a backend plans its threads,
+# the interval since then is long enough that it need not sleep to measure the load (see cpu_load).
+from . import cpu_load  # noqa: F401

@@ -7,11 +7,14 @@ import re
 import sys
 import time
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from ..model_files import ModelFolder
 from .errors import CommandError
-from .library_batch import StyleSource, plan, progress_bar, run_local, run_ray, threads_per_worker, write_report
 from .transfer import add_sampling_arguments, sampling_options
+
+if TYPE_CHECKING:
+    from .library_batch import StyleSource
 
 REPORT_NAME = "batch-report.json"
 
@@ -39,6 +42,8 @@ def add_batch_parser(subparsers: argparse._SubParsersAction) -> None:
 
 
 def _styles(args: argparse.Namespace, model: ModelFolder) -> list[StyleSource]:
+    from .library_batch import StyleSource
+
     styles = []
     for path in args.style:
         if not path.is_file():
@@ -53,6 +58,9 @@ def _styles(args: argparse.Namespace, model: ModelFolder) -> list[StyleSource]:
 
 
 def run_batch(args: argparse.Namespace) -> int:
+    # imported here, not at the top: `mcm-ldm transfer` builds this parser too, and its start-up is timed
+    from .library_batch import plan, progress_bar, run_local, run_ray, threads_per_worker, write_report
+
     if not args.input.is_dir():
         raise CommandError(f"{args.input}: not a folder")
     if args.output.resolve() == args.input.resolve() or args.input.resolve() in args.output.resolve().parents:

@@ -279,8 +279,8 @@ def sampling_peak(model: ModelFolder, backends: dict[str, Backend], latency: Lat
 def cold_start(model: ModelFolder, threads: int | None, repeats: int) -> dict[str, float]:
     """The command line's cold start on this machine: ``mcm-ldm transfer`` of a `COLD_START_FRAMES`-frame content
     (.npy) with a style preset to a BVH, timed from process start to the output written (median of ``repeats``
-    fresh processes, ONNX), beside the warm figure of the same transfer in this process (session and backend
-    loaded; median of ``repeats`` after one untimed run)."""
+    fresh processes after an untimed one, ONNX), beside the warm figure of the same transfer in this process
+    (session and backend loaded; median of ``repeats`` after one untimed run)."""
     with tempfile.TemporaryDirectory() as tmp:
         content_path, output = Path(tmp) / "content.npy", Path(tmp) / "out.bvh"
         joints = demo_walk(duration_s=COLD_START_FRAMES / FPS)
@@ -292,11 +292,15 @@ def cold_start(model: ModelFolder, threads: int | None, repeats: int) -> dict[st
             command += ["--model", str(model.path)]
         if threads is not None:
             command += ["--threads", str(threads)]
+        # As an installed package runs: with its bytecode (pip compiles it; PYTHONDONTWRITEBYTECODE, set on some
+        # machines, would make every run compile every module again). The first run, untimed, writes it.
+        env = {name: value for name, value in os.environ.items() if name != "PYTHONDONTWRITEBYTECODE"}
         cold = []
-        for _ in range(repeats):
+        for k in range(repeats + 1):
             begin = time.perf_counter()
-            subprocess.run(command, check=True, capture_output=True, timeout=300)
-            cold.append(time.perf_counter() - begin)
+            subprocess.run(command, check=True, capture_output=True, timeout=300, env=env)
+            if k > 0:
+                cold.append(time.perf_counter() - begin)
         session = StyleTransferSession(model, _load(model, "onnx_cpu", threads))
         warm = []
         for _ in range(repeats + 1):

@@ -13,7 +13,6 @@ import time
 from pathlib import Path
 from typing import Any
 
-from ..data import default_dataset_dir
 from ..options import BACKENDS, DEVICES
 from .errors import CommandError
 
@@ -44,6 +43,9 @@ def add_eval_parser(subparsers: argparse._SubParsersAction) -> None:
                     help="an ablation model folder and its row label (repeatable)")  # fmt: skip
     ev.add_argument("--networks", type=Path, default=None,
                     help="evaluation networks folder (classifiers + baseline; default: the shipped one)")  # fmt: skip
+    ev.add_argument("--blender-families", type=Path, default=None, metavar="DIR",
+                    help="the Blender rig families' clips, written by scripts/export_blender_families.py (default: "
+                         "the user cache's blender-families, when it exists)")  # fmt: skip
     ev.add_argument("--seed", type=int, default=0, help="seed of the pairs and of the sampling (default 0)")
     ev.add_argument("--backend", choices=BACKENDS, default="auto",
                     help="backend of our model (default auto: as the pipeline picks it)")  # fmt: skip
@@ -94,6 +96,7 @@ def evaluate(args: argparse.Namespace) -> dict[str, Any]:
 
     from tqdm import tqdm
 
+    from ..data import default_cache_dir, default_dataset_dir
     from ..evaluation.clips import EvalDataError, open_clips
     from ..evaluation.evaluator import (
         BASELINE_ROW,
@@ -105,6 +108,7 @@ def evaluate(args: argparse.Namespace) -> dict[str, Any]:
         full_rows,
         quick_rows,
     )
+    from ..evaluation.families import BLENDER_FAMILIES_DIR, evaluate_families
     from ..evaluation.networks_io import EVAL_MODEL_DIR, AdaINTransfer, MotionClassifiers
     from ..evaluation.pairs import Pair, make_pairs, reference_clips
     from ..evaluation.report import plot_tradeoff, quality_bar, write_preview, write_report
@@ -112,6 +116,9 @@ def evaluate(args: argparse.Namespace) -> dict[str, Any]:
     from ..runtime.onnx_backend import has_onnx_files
 
     started = time.perf_counter()
+    blender_folder = args.blender_families or default_cache_dir() / BLENDER_FAMILIES_DIR
+    if args.blender_families is not None and not blender_folder.is_dir():
+        raise CommandError(f"--blender-families {blender_folder}: not a folder")
     ablations = {} if args.quick else _ablations(args.ablation)
     ours = None if args.model == "default" else Path(args.model)
     ours_folder = ModelFolder.load(ours)
@@ -152,11 +159,12 @@ def evaluate(args: argparse.Namespace) -> dict[str, Any]:
     summaries = [r.summary(pairs, reference_embeddings) for r in results]
     families = {}
     if not args.quick:
-        from ..evaluation.families import evaluate_families
-
+        if not blender_folder.is_dir():
+            print(f"eval: no Blender rig families at {blender_folder} (scripts/export_blender_families.py writes "
+                  "them): left out", file=sys.stderr)  # fmt: skip
         print("eval: rig families (self-transfer, cross-family style transfer) ...", file=sys.stderr)
         families = evaluate_families(evaluator.session("ours"), clips, classifiers, args.source, args.split,
-                                     FAMILY_CLIPS, skeleton)  # fmt: skip
+                                     FAMILY_CLIPS, skeleton, blender_folder)  # fmt: skip
     report = {
         "model": args.model,
         "model_weights_sha256": weight_digests(models["ours"]),

@@ -10,8 +10,10 @@ clips, style from Bandai Namco validation clips; SRA by the style classifier.
 Families: ``bandai`` (validation clips of the data set), and every archive of `data.MOTION_ARCHIVES` found in the
 data folder, converted onto SMPL-22 in the model's retargeting convention (CMU motions on the 31-joint CMU skeleton
 and on a Reallusion CC rig): only their held-out subjects (`data.MOTION_VALIDATION_SUBJECTS`), which the data set
-keeps out of training. Clips are taken in name order, spread over the files, at most ``per_family`` of each;
-Blender-only families (Quaternius FBX, Rigify) are scored by the add-on's tests, not here.
+keeps out of training. Clips are taken in name order, spread over the files, at most ``per_family`` of each.
+The Blender families (`BLENDER_FAMILIES`: Quaternius FBX characters, CMU motion baked onto Rigify's metarig by
+Blender's constraints) need Blender to read: ``scripts/export_blender_families.py`` reads them with the add-on and
+writes their SMPL-22 joints to a folder (`blender_family_clips` reads it); without that folder they are left out.
 """
 
 from __future__ import annotations
@@ -36,6 +38,8 @@ from .evaluator import canonical_joints
 from .metrics import accuracy
 from .networks_io import MotionClassifiers
 
+BLENDER_FAMILIES_DIR = "blender-families"  # in the user cache: written by scripts/export_blender_families.py
+BLENDER_FAMILIES = ("quaternius", "rigify")
 WRIST_JOINTS = (20, 21)
 FOOT_JOINTS = (7, 8, 10, 11)
 MAX_CLIP_SECONDS = 20.0  # longer clips are cut (their first seconds): self-transfer speaks of the motion, not length
@@ -53,11 +57,8 @@ def archive_clips(source: Path, family: str, skeleton: str, limit: int) -> list[
     files in name order, each cut to `MAX_CLIP_SECONDS`; files that cannot be read or mapped are left out."""
     paths = [p for f, p in find_motion_clips(Path(source), default_cache_dir() / "raw")
              if f == family and motion_split(f, p) == "val"]  # fmt: skip
-    if not paths:
-        return []
-    picked = [paths[int(k)] for k in np.unique(np.linspace(0, len(paths) - 1, min(limit, len(paths))).round())]
     clips = []
-    for path in picked:
+    for path in _spread(paths, limit):
         try:
             clip = read_bvh(path, min_frames=2)
             joints, _ = bvh_to_smpl22(clip, units_to_m=guess_units_to_m(clip), skeleton=skeleton)
@@ -68,11 +69,31 @@ def archive_clips(source: Path, family: str, skeleton: str, limit: int) -> list[
     return clips
 
 
+def _spread(items: Sequence, limit: int) -> list:
+    """Up to ``limit`` of ``items``, spread evenly over them (first and last included)."""
+    if not items:
+        return []
+    return [items[int(k)] for k in np.unique(np.linspace(0, len(items) - 1, min(limit, len(items))).round())]
+
+
+def blender_family_clips(folder: Path, family: str, skeleton: str, limit: int) -> list[FamilyClip]:
+    """Up to ``limit`` clips of a Blender family from ``folder`` (``<family>/<skeleton>/<clip>.npy``: SMPL-22 joints
+    (T, 22, 3) in metres at 20 fps, as scripts/export_blender_families.py writes them), spread over them in name
+    order, each cut to `MAX_CLIP_SECONDS`; none when the folder has no such files."""
+    paths = sorted((Path(folder) / family / skeleton).glob("*.npy"))
+    clips = []
+    for path in _spread(paths, limit):
+        joints = np.load(path)[: int(MAX_CLIP_SECONDS * FPS)]
+        if joints.ndim == 3 and joints.shape[1:] == (22, 3) and len(joints) > 1 and np.isfinite(joints).all():
+            clips.append(FamilyClip(family, path.stem, features_from_joints(joints.astype(np.float32))))
+    return clips
+
+
 def bandai_clips(clips: ClipSource, split: str, limit: int) -> list[FamilyClip]:
     """Up to ``limit`` clips of the data set's ``split``, spread over it in name order."""
     chosen = sorted((c for c in clips.clips if c.split == split), key=lambda c: c.name)
-    picked = [chosen[int(k)] for k in np.unique(np.linspace(0, len(chosen) - 1, min(limit, len(chosen))).round())]
-    return [FamilyClip("bandai", c.name, clips.features(c)[: int(MAX_CLIP_SECONDS * FPS)]) for c in picked]
+    frames = int(MAX_CLIP_SECONDS * FPS)
+    return [FamilyClip("bandai", c.name, clips.features(c)[:frames]) for c in _spread(chosen, limit)]
 
 
 def _root_relative(joints_m: np.ndarray) -> np.ndarray:
@@ -122,13 +143,19 @@ def cross_family_sra(session: StyleTransferSession, contents: Sequence[FamilyCli
 
 
 def evaluate_families(session: StyleTransferSession, clips: ClipSource, classifiers: MotionClassifiers,
-                      source: Path | None, split: str, per_family: int, skeleton: str) -> dict[str, dict]:  # fmt: skip
-    """Per family: self-transfer (default strength and 1) with its VAE floor, and cross-family SRA (not Bandai)."""
+                      source: Path | None, split: str, per_family: int, skeleton: str,
+                      blender_folder: Path | None = None) -> dict[str, dict]:  # fmt: skip
+    """Per family: self-transfer (default strength and 1) with its VAE floor, and cross-family SRA (not Bandai);
+    the Blender families too when ``blender_folder`` holds them."""
     defaults = session.options
     strengths = sorted({defaults.strength, 1.0})
     families = {"bandai": bandai_clips(clips, split, per_family)}
     for family in MOTION_ARCHIVES:
         found = archive_clips(source, family, skeleton, per_family) if source is not None else []
+        if found:
+            families[family] = found
+    for family in BLENDER_FAMILIES:
+        found = blender_family_clips(blender_folder, family, skeleton, per_family) if blender_folder else []
         if found:
             families[family] = found
     styles = sorted((c for c in clips.clips if c.split == split and c.style in classifiers.styles

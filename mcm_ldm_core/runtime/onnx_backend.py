@@ -8,9 +8,7 @@ the model's window; the batch axis is free.
 from __future__ import annotations
 
 import hashlib
-import os
 import struct
-import time
 from pathlib import Path
 
 import numpy as np
@@ -19,6 +17,7 @@ from ..config import ModelConfig
 from ..model_files import ModelFolder, ModelNotFoundError
 from ..options import PRECISIONS
 from .backend import BackendError, check_guidance_argument
+from ..cpu_load import idle_cores
 
 ONNX_FILES = {
     "vae_encoder": "vae_encoder.onnx",
@@ -73,35 +72,8 @@ def has_onnx_files(folder: ModelFolder, precision: str = "float32") -> bool:
 # 2 threads spinning between kernels 2.5 ms per call, 1 thread 3.8 ms, 2 threads without spinning 4.1 ms; with one
 # core busy elsewhere, 2 spinning threads take 7.8 ms and 1 thread 3.7 ms. So: spin with as many threads as there
 # are idle cores, else one thread.
-IDLE_SAMPLE_S = 0.1  # how long the CPU's idle time is sampled when a backend is created (Linux; 10 ms ticks)
 IDLE_CORE_MARGIN = 0.5  # a core counts as idle when at least half of it is (the sample is coarse: 10 ms ticks)
 MAX_AUTO_THREADS = 4  # the networks' matrices are small: more threads mostly add synchronisation (not measured > 2)
-
-
-def idle_cores() -> float:
-    """How many cores are idle now: the idle share of all CPUs over ``IDLE_SAMPLE_S`` times the core count (Linux,
-    from /proc/stat), else the core count less the 1-minute load average, else (no load average) every core."""
-    cores = os.cpu_count() or 1
-    try:
-        first = _cpu_times()
-        time.sleep(IDLE_SAMPLE_S)
-        second = _cpu_times()
-        busy_and_idle = [b - a for a, b in zip(first, second)]
-        total = sum(busy_and_idle)
-        if total > 0:
-            return cores * (busy_and_idle[3] + busy_and_idle[4]) / total  # idle + iowait
-    except (OSError, ValueError, IndexError):
-        pass
-    try:
-        return max(0.0, cores - os.getloadavg()[0])
-    except (AttributeError, OSError):  # Windows has no load average
-        return float(cores)
-
-
-def _cpu_times() -> list[int]:
-    """The aggregate CPU times of /proc/stat (user, nice, system, idle, iowait, irq, softirq, steal)."""
-    with open("/proc/stat", encoding="ascii") as stat:
-        return [int(value) for value in stat.readline().split()[1:9]]
 
 
 def thread_plan(threads: int | None) -> tuple[int, bool]:
@@ -168,7 +140,8 @@ class OnnxBackend:
             path = folder.path / graph_file(graph, precision)
             options = looped if graph in SAMPLING_GRAPHS else once
             try:
-                self._sessions[graph] = ort.InferenceSession(str(path), options, providers=["CPUExecutionProvider"])
+                self._sessions[graph] = ort.InferenceSession(str(path), options, providers=["CPUExecutionProvider"],
+                                                             disabled_optimizers=_disabled_optimizers(graph))
             except Exception as error:  # onnxruntime raises its own exception types for broken graphs or weights
                 first_line = str(error).strip().splitlines()[0] if str(error).strip() else type(error).__name__
                 raise ModelNotFoundError(f"{path}: unreadable ONNX graph or weights ({first_line})") from None
@@ -228,6 +201,16 @@ class OnnxBackend:
         else:  # the guided denoiser graph encodes the content itself
             inputs.update(z_content=_float32(z_content), guidance=_float32(guidance))
         return self._run("denoiser", **inputs)[0]
+
+
+# Folding the graphs' float16 -> float32 weight casts into constants is most of a session's creation time (about
+# 75 of 120 ms for the five graphs on the 2-core CPU). It pays for the sampling graphs, run at every step; a graph
+# run once per transfer casts its weights as it runs instead (the same numbers, no slower on these small graphs).
+FOLDED_GRAPHS = SAMPLING_GRAPHS
+
+
+def _disabled_optimizers(graph: str) -> list[str]:
+    return [] if graph in FOLDED_GRAPHS else ["ConstantFolding"]
 
 
 def _check_weights(session, path: Path) -> None:  # session: onnxruntime.InferenceSession

@@ -13,6 +13,7 @@ import sys
 from pathlib import Path
 
 REPO_ROOT = Path(__file__).resolve().parents[2]
+sys.path.insert(0, str(Path(__file__).resolve().parent))  # constraint_bake, beside this file
 LEGS = ("L", "R")
 
 
@@ -304,6 +305,116 @@ def scenario_cross_rig(out: dict, skeleton: str, *fbx: str) -> None:
         content = job.smpl22_joints(bpy.context, armature, walk, "content", skeleton)[3]
         result = transfer(content, "elderly", seed=0, steps=20).joints
         out[Path(path).stem] = {"content": content.tolist(), "result": result.tolist()}
+
+
+# Rigs of other conventions for the constraint-baked cross-rig check: Mixamo names (a namespace), bones on the
+# source's joints, each rolled by ``roll_deg`` about its own axis, optionally with a twist bone splitting each upper
+# arm and thigh, optionally with an A-pose rest (the arms 40 degrees down from the source's rest).
+BAKED_CONVENTIONS = {
+    "mixamo_rolled": {"roll_deg": 90.0, "twist": False, "a_pose_deg": 0.0},
+    "twist_bones": {"roll_deg": -90.0, "twist": True, "a_pose_deg": 0.0},
+    "a_pose_rest": {"roll_deg": 180.0, "twist": False, "a_pose_deg": 40.0},
+}
+MIXAMO_BONES = {  # SMPL joint -> (Mixamo bone, parent bone)
+    "pelvis": ("Hips", None), "spine1": ("Spine", "Hips"), "spine2": ("Spine1", "Spine"),
+    "spine3": ("Spine2", "Spine1"), "neck": ("Neck", "Spine2"), "head": ("Head", "Neck"),
+    **{f"{s}_{joint}": (f"{side}{bone}", parent and f"{side}{parent}")
+       for side, s in (("Left", "left"), ("Right", "right"))
+       for joint, bone, parent in (("collar", "Shoulder", None), ("shoulder", "Arm", "Shoulder"),
+                                   ("elbow", "ForeArm", "Arm"), ("wrist", "Hand", "ForeArm"),
+                                   ("hip", "UpLeg", None), ("knee", "Leg", "UpLeg"), ("ankle", "Foot", "Leg"),
+                                   ("foot", "ToeBase", "Foot"))},
+}  # fmt: skip
+ROOT_PARENTS = {"collar": "Spine2", "hip": "Hips"}  # the limbs' first bones hang from these
+TWISTED = ("shoulder", "hip")  # the joints whose bone is split by a twist bone when asked
+
+
+def _mixamo_rig(source, points: dict, name: str, roll_deg: float, twist: bool, a_pose_deg: float):
+    """A Mixamo-named armature with a bone on each of the source's joints (rest), in the convention asked; returns
+    it and SMPL joint -> its bones (the limb bone, then its twist bone)."""
+    import bpy
+    import numpy as np
+    from mathutils import Matrix
+
+    from constraint_bake import AIM, TURN, point_location
+
+    data = bpy.data.armatures.new(name)
+    target = bpy.data.objects.new(name, data)
+    bpy.context.scene.collection.objects.link(target)
+    target.matrix_world = source.matrix_world
+    bpy.context.view_layer.objects.active = target
+    bpy.ops.object.mode_set(mode="EDIT")
+    bones: dict[str, list[str]] = {}
+    for joint, (bone, parent) in MIXAMO_BONES.items():  # parents come first
+        if parent is None and joint != "pelvis":
+            parent = ROOT_PARENTS[joint.split("_")[1]]
+        head = point_location(source, points[joint])
+        if joint in AIM:
+            tail = point_location(source, points[AIM[joint]])
+        else:  # an end bone: on along its parent's direction, half its parent's length
+            above = data.edit_bones[f"mixamorig:{parent}"]
+            tail = head + (above.tail - above.head) * 0.5
+        split = twist and joint.split("_")[-1] in TWISTED
+        pieces = [(bone, head, (head + tail) / 2), (f"{bone}Twist", (head + tail) / 2, tail)] if split \
+            else [(bone, head, tail)]  # fmt: skip
+        previous = data.edit_bones[bones[_joint_of(parent)][-1]] if parent else None
+        for piece, piece_head, piece_tail in pieces:
+            edit_bone = data.edit_bones.new(f"mixamorig:{piece}")
+            edit_bone.head, edit_bone.tail, edit_bone.parent = piece_head, piece_tail, previous
+            if joint in TURN:
+                edit_bone.align_roll(point_location(source, points[TURN[joint]]) - piece_head)
+            edit_bone.roll += np.radians(roll_deg)
+            previous = edit_bone
+        bones[joint] = [f"mixamorig:{piece}" for piece, _, _ in pieces]
+    if a_pose_deg:  # the rest's arms turned down about each shoulder joint, about the facing axis
+        left = points["left_hip"], points["right_hip"]
+        across = point_location(source, left[0]) - point_location(source, left[1])
+        up = point_location(source, points["neck"]) - point_location(source, points["pelvis"])
+        forward = across.cross(up).normalized()
+        for side, sign in (("left", 1.0), ("right", -1.0)):
+            pivot = data.edit_bones[bones[f"{side}_shoulder"][0]].head.copy()
+            down = Matrix.Rotation(np.radians(-sign * a_pose_deg), 3, forward)
+            for joint in (f"{side}_shoulder", f"{side}_elbow", f"{side}_wrist"):
+                for piece in bones[joint]:
+                    edit_bone = data.edit_bones[piece]
+                    roll = edit_bone.roll
+                    edit_bone.head = pivot + down @ (edit_bone.head - pivot)
+                    edit_bone.tail = pivot + down @ (edit_bone.tail - pivot)
+                    edit_bone.roll = roll
+    bpy.ops.object.mode_set(mode="OBJECT")
+    return target, bones
+
+
+def _joint_of(mixamo_bone: str) -> str:
+    return next(joint for joint, (bone, _) in MIXAMO_BONES.items() if bone == mixamo_bone)
+
+
+def scenario_baked_rigs(out: dict, skeleton: str, fbx: str) -> None:
+    """One character's Walk, and the same motion put onto rigs of other conventions (`BAKED_CONVENTIONS`) by
+    Blender's own constraints and baked (`constraint_bake`): each read onto SMPL-22 in the convention ``skeleton``
+    by the add-on's reader, then styled the same way (a preset, one seed); the content and the result per rig."""
+    import bpy
+
+    from addon import job, mapping_store, rig_io
+    from constraint_bake import bake, constrain, source_points
+    from mcm_ldm_core.pipeline import transfer
+
+    source = _import_fbx(fbx)
+    (walk,) = [a for a in bpy.data.actions if a.name.endswith("Walk")]
+    rig_io.animdata.assign(source, walk)  # the constraints follow what the source plays (the import's: another)
+    points = source_points(mapping_store.joint_map_for(source, rig_io.armature_rig(source, bpy.context.scene)).bones,
+                           source)  # fmt: skip
+    start, end = (int(frame) for frame in walk.frame_range)
+    rigs = {"source": (source, walk)}
+    for name, convention in BAKED_CONVENTIONS.items():
+        target, bones = _mixamo_rig(source, points, name, **convention)
+        constrain(target, bones, source, points, locate_every_joint=True)
+        rigs[name] = (target, bake(target, start, end, f"{name}_walk"))
+    for name, (obj, action) in rigs.items():
+        _, joint_map, _, content, rest_frame = job.smpl22_joints(bpy.context, obj, action, "content", skeleton)
+        result = transfer(content, "elderly", seed=0, steps=20).joints
+        out[name] = {"content": content.tolist(), "result": result.tolist(), "preset": joint_map.preset,
+                     "rest_frame": rest_frame}  # fmt: skip
 
 
 if __name__ == "__main__":

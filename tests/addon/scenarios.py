@@ -161,7 +161,7 @@ def scenario_transfer(out: dict, content: str, style: str, backend: str = "auto"
     # A live-guidance update rewrites the same action in place.
     ANIMDATA.assign(walker, action)
     before = _fcurve_snapshot(action)
-    bpy.context.scene.mcm_ldm.guidance = 4.0
+    bpy.context.scene.mcm_ldm.guidance += 1.0  # away from the model's default, which the transfer used
     live = bpy.ops.mcm_ldm.update_guidance()
     out["live_result"] = sorted(live)
     out["live_same_action"] = walker.animation_data.action == action
@@ -197,7 +197,7 @@ def scenario_undo(out: dict, content: str, style: str) -> None:
     bpy.ops.ed.redo()
     out["redone_equals_after"] = state() == after
     result_keys = _fcurve_snapshot(bpy.data.actions["walk__old"])
-    bpy.context.scene.mcm_ldm.guidance = 4.0
+    bpy.context.scene.mcm_ldm.guidance += 1.0  # away from the model's default, which the transfer used
     out["live_result"] = sorted(bpy.ops.mcm_ldm.update_guidance("EXEC_DEFAULT", True))
     out["live_changed_keys"] = _fcurve_snapshot(bpy.data.actions["walk__old"]) != result_keys
     bpy.ops.ed.undo()

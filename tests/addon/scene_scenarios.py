@@ -3,7 +3,8 @@
     python tests/addon/scene_scenarios.py SCENARIO OUT.json [ARGS...]
 
 An action played through the NLA only, object scale and rotation not applied, a linked and a library-override
-armature, a second transfer while one runs. Each either works or is refused with one line, the scene unchanged.
+armature, a second transfer while one runs, mapped bones that follow constraints. Each either works or is refused
+with one line, the scene unchanged.
 """
 
 from __future__ import annotations
@@ -102,6 +103,19 @@ def scenario_scenes(out: dict, content: str) -> None:
             out["live_while_running"] = str(error).strip()
     finally:
         operators.TRANSFER_RUNNING.clear()
+
+    # Mapped bones that follow constraints (as a generated Rigify rig's DEF- bones copy its controls): keys on them
+    # would not show, so refused; the same constraint muted is no obstacle.
+    _register_repo_addon()
+    driven = _import_bvh(content, "driven", scale=0.01)
+    from addon import mapping_store, rig_io
+
+    thigh = mapping_store.joint_map_for(driven, rig_io.armature_rig(driven, bpy.context.scene)).bones["left_hip"]
+    copy = driven.pose.bones[thigh].constraints.new("COPY_ROTATION")
+    copy.target, copy.subtarget = driven, driven.data.bones[0].name
+    out["driven"] = _attempt(bpy, content_object="driven", style_preset="elderly", steps=5)
+    copy.mute = True
+    out["driven_muted"] = _attempt(bpy, content_object="driven", style_preset="elderly", steps=5)
 
 
 ROTATION_MODES = ("QUATERNION", "AXIS_ANGLE", "XYZ", "XZY", "YXZ", "YZX", "ZXY", "ZYX")

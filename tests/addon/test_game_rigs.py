@@ -110,6 +110,13 @@ CASES = [  # (Blender, character, legs driven by IK constraints, walk with root 
 CASE_IDS = [f"{v}-{c}{'-ik' if i else ''}{'-travel' if t else ''}" for v, c, i, t in CASES]
 
 
+# The written toes against what the pipeline produced, at the scene's 24 fps: the reference is the pipeline's 20 fps
+# joints resampled linearly. The legacy way back resamples positions too; the canonical one resamples rotations
+# (slerp), and a toe swinging on its arc leaves the linear chord between 20 fps frames (measured: 1.1 cm at most
+# on the walks with root motion).
+TOE_AT_FRAMES_LIMIT_M = {"legacy": 0.01, "canonical": 0.015}
+
+
 @pytest.mark.blender
 @pytest.mark.parametrize(("version", "character", "ik", "travel"), CASES, ids=CASE_IDS)
 def test_quaternius_walk_takes_a_style(
@@ -142,7 +149,7 @@ def test_quaternius_walk_takes_a_style(
     assert out["foot_on_shin_gap_m"] <= out["content_foot_on_shin_gap_m"] + 0.001
     at_frames = out["at_frames"]
     assert at_frames["ankle_from_hip_error_m"] < 0.01, at_frames
-    assert at_frames["foot_from_hip_error_m"] < 0.01, at_frames
+    assert at_frames["foot_from_hip_error_m"] < TOE_AT_FRAMES_LIMIT_M[out["skeleton"]], at_frames
     # ... and that says something: the content's legs are far from the result's.
     assert at_frames["content_vs_produced_ankle_from_hip_m"] > 10 * max(at_frames["ankle_from_hip_error_m"], 0.01)
     assert out["untouched_frames"][0] >= out["untouched_frames"][1] // 3
@@ -206,3 +213,27 @@ def test_one_action_on_several_characters_is_read_and_styled_the_same(blender_py
         figures[kind] = float(np.mean(pairwise))
         assert figures[kind] < limit, (kind, figures)
     (tmp_path / "cross_rig.json").write_text(json.dumps(figures))
+
+
+BAKED_CONTENT_LIMIT_M = {"canonical": 0.01, "legacy": 0.03}  # legacy keeps each rig's bone directions: looser
+
+
+@pytest.mark.blender
+@pytest.mark.parametrize("skeleton", ["canonical", "legacy"])
+def test_one_motion_baked_onto_rigs_of_other_conventions_reads_and_styles_the_same(
+    blender_python: str, characters: Path, tmp_path: Path, skeleton: str
+) -> None:
+    """Cross-rig consistency with Blender's own retargeting: a character's Walk put by constraints (Copy Location,
+    Damped Track, Locked Track) and ``nla.bake`` onto Mixamo-named rigs with rolled bones, twist bones and an A-pose
+    rest, read through ``skeleton`` and styled with one preset and seed, agrees with the source in SMPL-22
+    (root-relative, mean over joints and frames): content within 1 cm (canonical), results within 3 cm."""
+    out = _run(blender_python, "baked_rigs", skeleton, characters / "Male_Casual.fbx", tmp_path=tmp_path)
+    figures = {}
+    for rig in ("mixamo_rolled", "twist_bones", "a_pose_rest"):
+        assert out[rig]["preset"] == "mixamo", out[rig]["preset"]
+        for kind, limit in (("content", BAKED_CONTENT_LIMIT_M[skeleton]), ("result", CROSS_RIG_LIMIT_M["result"])):
+            source, baked = _root_relative(out["source"][kind]), _root_relative(out[rig][kind])
+            assert source.shape == baked.shape, (rig, kind, source.shape, baked.shape)
+            figures[f"{rig} {kind}"] = float(np.linalg.norm(source - baked, axis=-1).mean())
+            assert figures[f"{rig} {kind}"] < limit, (skeleton, figures)
+    (tmp_path / "baked_rigs.json").write_text(json.dumps(figures))

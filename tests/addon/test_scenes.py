@@ -48,6 +48,14 @@ def test_linked_armatures_are_refused_and_overrides_written(scenes: dict) -> Non
     assert scenes["override"]["assigned"] == "walk__elderly"
 
 
+def test_mapped_bones_that_follow_constraints_are_refused(scenes: dict) -> None:
+    """A generated Rigify rig's DEF- bones copy its controls: keys on them would not show, so it is refused with the
+    bone and its constraint named; muted, the constraint is no obstacle."""
+    _refused(scenes["driven"], "follow constraints")
+    assert "(Copy Rotation)" in scenes["driven"]["message"], scenes["driven"]["message"]
+    assert scenes["driven_muted"]["result"] == ["FINISHED"], scenes["driven_muted"]
+
+
 def test_a_second_transfer_while_one_runs_is_refused(scenes: dict) -> None:
     _refused(scenes["while_running"], "already running")
     assert scenes["live_while_running"] is not None and "already running" in scenes["live_while_running"]

@@ -210,6 +210,33 @@ def test_eval_user_errors(synthetic: dict[str, Path], tmp_path: Path, capsys: py
     assert "missing" in capsys.readouterr().err
     assert main([*base, "--data", str(synthetic["data"]), "--networks", str(synthetic["run"]), "--ablation", "x"]) == 2
     assert "LABEL=DIR" in capsys.readouterr().err
+    assert main([*base, "--data", str(synthetic["data"]), "--blender-families", str(tmp_path / "none")]) == 2
+    assert "--blender-families" in capsys.readouterr().err
+
+
+def test_blender_family_clips_are_read_spread_and_checked(tmp_path: Path) -> None:
+    """The Blender families' clips as scripts/export_blender_families.py writes them: up to the limit, spread over
+    the files in name order, in the asked convention only; a wrong shape or a NaN is left out."""
+    from mcm_ldm_core.demo_clip import demo_walk
+    from mcm_ldm_core.evaluation.families import blender_family_clips
+    from mcm_ldm_core.motion import features_from_joints
+
+    folder = tmp_path / "quaternius" / "canonical"
+    folder.mkdir(parents=True)
+    walk = demo_walk(duration_s=3.0).astype(np.float32)
+    for k in range(5):
+        np.save(folder / f"clip_{k}.npy", walk)
+    broken = walk.copy()
+    broken[3, 4] = np.nan
+    np.save(folder / "clip_5_nan.npy", broken)
+    np.save(folder / "clip_6_shape.npy", walk[:, :21])
+    clips = blender_family_clips(tmp_path, "quaternius", "canonical", limit=3)
+    assert [c.name for c in clips] == ["clip_0", "clip_3"]  # of clip_0, clip_3, clip_6: clip_6 is left out
+    np.testing.assert_allclose(clips[0].features, features_from_joints(walk), atol=1e-6)
+    assert {c.name for c in blender_family_clips(tmp_path, "quaternius", "canonical", limit=10)} == {
+        f"clip_{k}" for k in range(5)}  # fmt: skip
+    assert blender_family_clips(tmp_path, "quaternius", "legacy", limit=3) == []
+    assert blender_family_clips(tmp_path, "rigify", "canonical", limit=3) == []
 
 
 # ---------------------------------------------------------------------------------------------------------------

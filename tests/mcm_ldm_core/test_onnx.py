@@ -23,7 +23,7 @@ from mcm_ldm_core.model_files import (
 from mcm_ldm_core.pipeline import StyleTransferSession
 from mcm_ldm_core.runtime import BackendError, load_backend
 from mcm_ldm_core.runtime import onnx_backend
-from mcm_ldm_core.runtime.onnx_backend import ONNX_FILES, OnnxBackend, has_onnx_files, idle_cores, thread_plan
+from mcm_ldm_core.runtime.onnx_backend import ONNX_FILES, OnnxBackend, has_onnx_files, thread_plan
 from tests.mcm_ldm_core.test_pipeline import make_tiny_model_folder
 
 REPO_ROOT = Path(__file__).resolve().parents[2]
@@ -267,10 +267,6 @@ def test_full_transfer_runs_where_torch_cannot_be_imported(tmp_path: Path) -> No
 def test_thread_plan_spins_only_on_idle_cores(monkeypatch, idle: float, asked: int | None, plan) -> None:
     monkeypatch.setattr(onnx_backend, "idle_cores", lambda: idle)
     assert thread_plan(asked) == plan
-
-
-def test_idle_cores_is_a_share_of_this_machine() -> None:
-    assert 0.0 <= idle_cores() <= (os.cpu_count() or 1)
 
 
 def test_large_batches_run_in_chunks_with_the_same_result(tiny_half: Path, monkeypatch) -> None:

@@ -1,0 +1,153 @@
+"""The Blender rig families of ``mcm-ldm eval``: motions on Blender rigs, read onto SMPL-22 by the add-on's reader.
+
+    python scripts/export_blender_families.py [--out DIR] [--characters 2]
+
+Runs in Blender (the PyPI bpy module) and writes ``DIR/<family>/<skeleton>/<clip>.npy``, SMPL-22 joints (T, 22, 3)
+in metres at 20 fps, for both retargeting conventions (``legacy``, ``canonical``); ``mcm-ldm eval`` scores them beside
+the BVH families when they are in its default folder (the user cache's ``blender-families``, the default here too).
+
+- ``quaternius``: every hand-keyed action of the first ``--characters`` Quaternius CC0 characters (FBX, imported with
+  Blender's importer; `../shared/data/quaternius-cc0.tar.xz`). No character or action is in the training data.
+- ``rigify``: the held-out CMU-31 subject's clips (`data.MOTION_VALIDATION_SUBJECTS`), imported with Blender's BVH
+  importer and put onto Rigify's human metarig by Blender's own constraints, baked (``tests/addon/constraint_bake``):
+  a rig of Rigify's names, rest and proportions, its motion made without our writer.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import tarfile
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+REPO_ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(REPO_ROOT))
+sys.path.insert(0, str(REPO_ROOT / "tests" / "addon"))
+
+from mcm_ldm_core.data import default_cache_dir, find_motion_clips, motion_split  # noqa: E402
+from mcm_ldm_core.evaluation.families import BLENDER_FAMILIES_DIR, MAX_CLIP_SECONDS  # noqa: E402
+
+DATA_DIR = REPO_ROOT.parent / "shared" / "data"
+SKELETONS = ("legacy", "canonical")
+RIGIFY_SOURCE_FAMILY = "cmu31"
+RIGIFY_FPS = 30  # the scene's rate for the Rigify family (the 120 fps CMU clips resampled by Blender's importer)
+
+
+def _fresh_scene() -> None:
+    import bpy
+
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    bpy.ops.preferences.addon_enable(module="addon")
+
+
+def _save(out: Path, family: str, name: str, obj, action) -> list[str]:
+    """Read ``action`` on ``obj`` in each convention and save it; the conventions that failed (with why)."""
+    import bpy
+
+    from addon import job
+
+    failed = []
+    for skeleton in SKELETONS:
+        try:
+            joints = job.smpl22_joints(bpy.context, obj, action, "content", skeleton)[3]
+        except job.TransferError as error:
+            failed.append(f"{skeleton}: {error}")
+            continue
+        path = out / family / skeleton / f"{name}.npy"
+        path.parent.mkdir(parents=True, exist_ok=True)
+        np.save(path, joints.astype(np.float32))
+    return failed
+
+
+def export_quaternius(out: Path, characters: int) -> dict[str, list[str]]:
+    import bpy
+
+    archive = DATA_DIR / "quaternius-cc0.tar.xz"
+    if not archive.exists():
+        print(f"quaternius: skipped, {archive} is absent", file=sys.stderr)
+        return {}
+    folder = Path(tempfile.mkdtemp())
+    with tarfile.open(archive) as tar:
+        tar.extractall(folder, filter="data")
+    written: dict[str, list[str]] = {}
+    for path in sorted(folder.rglob("*.fbx"))[:characters]:
+        _fresh_scene()
+        bpy.ops.import_scene.fbx(filepath=str(path))
+        (armature,) = [obj for obj in bpy.data.objects if obj.type == "ARMATURE"]
+        for action in sorted(bpy.data.actions, key=lambda a: a.name):
+            name = f"{path.stem}_{action.name.split('|')[-1]}"
+            failed = _save(out, "quaternius", name, armature, action)
+            if failed:
+                print(f"quaternius: skipped {name}: {'; '.join(failed)}", file=sys.stderr)
+            else:
+                written.setdefault(path.stem, []).append(name)
+    return written
+
+
+def _leg_height(obj, points: dict) -> float:
+    """Height (rest, armature space, Z up) of the left hip over the left toes."""
+    from constraint_bake import point_location
+
+    return float(point_location(obj, points["left_hip"]).z - point_location(obj, points["left_foot"]).z)
+
+
+def export_rigify(out: Path) -> list[str]:
+    import bpy
+
+    from addon import mapping_store, rig_io
+    from constraint_bake import bake, constrain, source_points
+    from retarget.mapping import detect_mapping
+
+    sources = [p for f, p in find_motion_clips(DATA_DIR, default_cache_dir() / "raw")
+               if f == RIGIFY_SOURCE_FAMILY and motion_split(f, p) == "val"]  # fmt: skip
+    written = []
+    for path in sources:
+        _fresh_scene()
+        bpy.ops.preferences.addon_enable(module="rigify")
+        bpy.ops.object.armature_human_metarig_add()
+        metarig = bpy.context.object
+        bones = [bone.name for bone in metarig.data.bones]
+        parents = [bones.index(b.parent.name) if b.parent else -1 for b in metarig.data.bones]
+        metarig_map = detect_mapping(bones, parents)
+        scene = bpy.context.scene
+        scene.render.fps, scene.render.fps_base = RIGIFY_FPS, 1.0
+        bpy.ops.import_anim.bvh(filepath=str(path), use_fps_scale=True, update_scene_duration=True)  # by time
+        source = bpy.context.object
+        points = source_points(mapping_store.joint_map_for(source, rig_io.armature_rig(source, bpy.context.scene))
+                               .bones, source)  # fmt: skip
+        # The source scaled to the metarig's leg (hip over toes in the rests): the hips are located, the rest aimed.
+        source.scale = [_leg_height(metarig, {j: (b, 0.0) for j, b in metarig_map.bones.items()})
+                        / _leg_height(source, points)] * 3  # fmt: skip
+        bpy.context.view_layer.update()
+        constrain(metarig, {joint: [bone] for joint, bone in metarig_map.bones.items()}, source, points,
+                  locate_every_joint=False)  # fmt: skip
+        start, end = (int(frame) for frame in source.animation_data.action.frame_range)
+        action = bake(metarig, start, min(end, start + int(MAX_CLIP_SECONDS * RIGIFY_FPS)), f"rigify_{path.stem}")
+        failed = _save(out, "rigify", f"rigify_{path.stem}", metarig, action)
+        if failed:
+            print(f"rigify: skipped {path.stem}: {'; '.join(failed)}", file=sys.stderr)
+        else:
+            written.append(path.stem)
+    return written
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--out", type=Path, default=default_cache_dir() / BLENDER_FAMILIES_DIR,
+                        help="output folder (default: the user cache's, where mcm-ldm eval looks)")  # fmt: skip
+    parser.add_argument("--characters", type=int, default=2, help="Quaternius characters (in name order)")
+    args = parser.parse_args()
+    index = {"quaternius": export_quaternius(args.out, args.characters), "rigify": export_rigify(args.out)}
+    args.out.mkdir(parents=True, exist_ok=True)
+    (args.out / "index.json").write_text(json.dumps(index, indent=1))
+    print(f"wrote {sum(len(v) for v in index['quaternius'].values())} Quaternius and {len(index['rigify'])} Rigify "
+          f"clips to {args.out}")  # fmt: skip
+    sys.stdout.flush()
+
+
+if __name__ == "__main__":
+    main()
