@@ -183,11 +183,22 @@ def rest_frame_index(obj: bpy.types.Object, start: int, end: int, action_name: s
     return frame - start
 
 
-def smpl22_joints(
+@dataclass
+class RigReading:
+    """What reading an action of an armature onto SMPL-22 needs, checked before anything is sampled."""
+
+    obj: bpy.types.Object
+    action: bpy.types.Action
+    what: str  # "content" or "style", for messages
+    rig: rig_io.ArmatureRig
+    joint_map: JointMap
+    rest_frame: int | None  # reference-pose frame index into the action (canonical only; None: the rest pose)
+
+
+def plan_reading(
     context: bpy.types.Context, obj: bpy.types.Object, action: bpy.types.Action, what: str, skeleton: str
-) -> tuple[rig_io.ArmatureRig, JointMap, rig_io.SampledMotion, np.ndarray, int | None]:
-    """Map ``obj``, evaluate ``action`` on it, and convert to SMPL-22 joints (T, 22, 3) at 20 fps in the model's
-    retargeting convention ``skeleton``; also the reference-pose frame index used (canonical only)."""
+) -> RigReading:
+    """Map ``obj`` and check ``action`` for reading in the model's retargeting convention ``skeleton``."""
     rig = rig_io.armature_rig(obj, context.scene)
     try:
         joint_map = mapping_store.joint_map_for(obj, rig)
@@ -204,13 +215,34 @@ def smpl22_joints(
             f"{MIN_CONTENT_FRAMES / SMPL_FPS:g} s is needed"
         )
     rest_frame = rest_frame_index(obj, start, end, action.name) if skeleton == "canonical" else None
-    motion = rig_io.sample_action(context, obj, action, rig)
-    try:
-        joints = rig_to_smpl22(skeleton, rig.rig, joint_map, motion.local_rotations, motion.local_translations,
-                               fps=motion.fps, rest_frame=rest_frame)  # fmt: skip
-    except RetargetError as error:
-        raise TransferError(f"cannot retarget the {what} rig {obj.name!r}: {error}") from None
-    return rig, joint_map, motion, joints, rest_frame
+    return RigReading(obj, action, what, rig, joint_map, rest_frame)
+
+
+def read_joints(readings: list[RigReading], context: bpy.types.Context, skeleton: str
+                ) -> list[tuple[rig_io.SampledMotion, np.ndarray]]:  # fmt: skip
+    """Evaluate each reading's action (independent armatures in one pass: `rig_io.sample_actions`) and convert it
+    to SMPL-22 joints (T, 22, 3) at 20 fps: (motion, joints) per reading."""
+    motions = rig_io.sample_actions(context, [(r.obj, r.action, r.rig) for r in readings])
+    out = []
+    for reading, motion in zip(readings, motions):
+        try:
+            joints = rig_to_smpl22(skeleton, reading.rig.rig, reading.joint_map, motion.local_rotations,
+                                   motion.local_translations, fps=motion.fps,
+                                   rest_frame=reading.rest_frame)  # fmt: skip
+        except RetargetError as error:
+            raise TransferError(f"cannot retarget the {reading.what} rig {reading.obj.name!r}: {error}") from None
+        out.append((motion, joints))
+    return out
+
+
+def smpl22_joints(
+    context: bpy.types.Context, obj: bpy.types.Object, action: bpy.types.Action, what: str, skeleton: str
+) -> tuple[rig_io.ArmatureRig, JointMap, rig_io.SampledMotion, np.ndarray, int | None]:
+    """Map ``obj``, evaluate ``action`` on it, and convert to SMPL-22 joints (T, 22, 3) at 20 fps in the model's
+    retargeting convention ``skeleton``; also the reference-pose frame index used (canonical only)."""
+    reading = plan_reading(context, obj, action, what, skeleton)
+    ((motion, joints),) = read_joints([reading], context, skeleton)
+    return reading.rig, reading.joint_map, motion, joints, reading.rest_frame
 
 
 def style_label(request: Request) -> str:
@@ -236,10 +268,9 @@ def read_job(context: bpy.types.Context, request: Request) -> Job:
     except (ModelNotFoundError, BackendError, OptionsError) as error:
         raise TransferError(str(error)) from None
     skeleton = session.model.config.skeleton
-    rig, joint_map, motion, joints, rest_frame = smpl22_joints(context, content_obj, content_action, "content",
-                                                               skeleton)  # fmt: skip
-    _check_keyable(content_obj, joint_map)
-    style: list[str | np.ndarray] = []
+    content = plan_reading(context, content_obj, content_action, "content", skeleton)
+    _check_keyable(content_obj, content.joint_map)
+    readings = [content]
     if request.style_kind in ("PRESET", "MIX"):
         if request.style_preset not in session.model.style_presets:
             known = ", ".join(sorted(session.model.style_presets))
@@ -251,9 +282,12 @@ def read_job(context: bpy.types.Context, request: Request) -> Job:
         style_obj = (
             _armature(request.style_object, "style") if request.style_object else owner(style_action, content_obj)
         )
-        style.append(smpl22_joints(context, style_obj, style_action, "style", skeleton)[3])
+        readings.append(plan_reading(context, style_obj, style_action, "style", skeleton))
+    read = read_joints(readings, context, skeleton)  # content and style armatures in one pass where they can
+    (motion, joints), style = read[0], [style_joints for _, style_joints in read[1:]]
     if request.style_kind in ("PRESET", "MIX"):
         style.append(request.style_preset)
+    rig, joint_map, rest_frame = content.rig, content.joint_map, content.rest_frame
     weights = [1.0 - request.mix_weight, request.mix_weight] if request.style_kind == "MIX" else None
     animated = _animated_bones(content_action)
     written = [name for name in rig.bone_names if name in joint_map.bones.values() or name in animated]

@@ -10,6 +10,7 @@ parent's rest (``rest_rotations`` / ``rest_offsets``).
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import bpy
@@ -171,33 +172,80 @@ def sample_action(
     rig: ArmatureRig,
 ) -> SampledMotion:
     """Evaluate ``action`` alone (no NLA) on ``obj`` at each whole frame of its range; the scene is left as found."""
+    return sample_actions(context, [(obj, action, rig)])[0]
+
+
+def sample_actions(
+    context: bpy.types.Context, requests: Sequence[tuple[bpy.types.Object, bpy.types.Action, ArmatureRig]]
+) -> list[SampledMotion]:
+    """`sample_action` of each (armature, action, rig): armatures that are distinct and independent of each other
+    (`_independent`) play their actions together and share each frame's scene evaluation (``frame_set`` costs the
+    same for one armature as for two: the whole scene is evaluated); others take their turn. The scene is left as
+    found."""
+    groups: list[list[int]] = []
+    for k, (obj, _, _) in enumerate(requests):
+        group = next((g for g in groups if all(_independent(obj, requests[i][0]) for i in g)), None)
+        if group is None:
+            groups.append([k])
+        else:
+            group.append(k)
+    motions: list[SampledMotion | None] = [None] * len(requests)
+    for group in groups:
+        for k, motion in zip(group, _sample_together(context, [requests[k] for k in group])):
+            motions[k] = motion
+    return motions
+
+
+def _independent(a: bpy.types.Object, b: bpy.types.Object) -> bool:
+    """Whether two armatures can play their actions at once without changing each other's pose: not the same, not
+    parented to each other, and no constraint of one (object or bone) targets the other."""
+    if a == b or a.parent == b or b.parent == a:
+        return False
+
+    def targets(obj: bpy.types.Object) -> set:
+        constraints = [*obj.constraints, *(c for bone in obj.pose.bones for c in bone.constraints)]
+        return {getattr(c, name, None) for c in constraints for name in ("target", "pole_target")}
+
+    return b not in targets(a) and a not in targets(b)
+
+
+def _sample_together(
+    context: bpy.types.Context, requests: Sequence[tuple[bpy.types.Object, bpy.types.Action, ArmatureRig]]
+) -> list[SampledMotion]:
+    """Sample independent armatures in one pass over the union of their actions' frames."""
     scene = context.scene
-    start, end = animdata.frame_range(action)
-    frames = np.arange(start, end + 1)
-    order = [obj.pose.bones.find(name) for name in rig.bone_names]
-    count = len(obj.pose.bones)
-    matrices = np.empty((len(frames), len(order), 4, 4), dtype=np.float64)
-    buffer = np.empty(count * 16, dtype=np.float32)
+    frames = [np.arange(animdata.frame_range(action)[0], animdata.frame_range(action)[1] + 1)
+              for _, action, _ in requests]  # fmt: skip
+    orders = [[obj.pose.bones.find(name) for name in rig.bone_names] for obj, _, rig in requests]
+    matrices = [np.empty((len(f), len(order), 4, 4), dtype=np.float64) for f, order in zip(frames, orders)]
+    buffers = [np.empty(len(obj.pose.bones) * 16, dtype=np.float32) for obj, _, _ in requests]
     frame_before, subframe_before = scene.frame_current, scene.frame_subframe
-    state = animdata.play_only(obj, action)
+    states = [animdata.play_only(obj, action) for obj, action, _ in requests]
     try:
-        for k, frame in enumerate(frames):
+        for frame in np.unique(np.concatenate(frames)):
             scene.frame_set(int(frame))
-            evaluated = obj.evaluated_get(context.evaluated_depsgraph_get())
-            evaluated.pose.bones.foreach_get("matrix", buffer)
-            # foreach_get gives Blender's column-major storage: transpose to row-major matrices.
-            matrices[k] = np.swapaxes(buffer.reshape(count, 4, 4), -1, -2)[order]
+            depsgraph = context.evaluated_depsgraph_get()
+            for (obj, _, _), f, order, out, buffer in zip(requests, frames, orders, matrices, buffers):
+                if not f[0] <= frame <= f[-1]:
+                    continue
+                obj.evaluated_get(depsgraph).pose.bones.foreach_get("matrix", buffer)
+                # foreach_get gives Blender's column-major storage: transpose to row-major matrices.
+                out[int(frame - f[0])] = np.swapaxes(buffer.reshape(len(obj.pose.bones), 4, 4), -1, -2)[order]
     finally:
-        animdata.restore(obj, state)
+        for (obj, _, _), state in zip(reversed(requests), reversed(states)):
+            animdata.restore(obj, state)
         scene.frame_set(frame_before, subframe=subframe_before)
-    local_rotations, local_translations = _relative_to_parent(matrices, rig.rig.parents)
-    return SampledMotion(
-        frames=frames,
-        fps=scene_fps(scene),
-        positions=matrices[..., :3, 3].copy(),
-        local_rotations=quaternion.make_continuous(local_rotations),
-        local_translations=local_translations,
-    )
+    motions = []
+    for (_, _, rig), f, m in zip(requests, frames, matrices):
+        local_rotations, local_translations = _relative_to_parent(m, rig.rig.parents)
+        motions.append(SampledMotion(
+            frames=f,
+            fps=scene_fps(scene),
+            positions=m[..., :3, 3].copy(),
+            local_rotations=quaternion.make_continuous(local_rotations),
+            local_translations=local_translations,
+        ))  # fmt: skip
+    return motions
 
 
 # ----------------------------------------------------------------------------------------------------------------

@@ -1,7 +1,7 @@
 """Speed of the Blender extension, end to end in Blender (the PyPI bpy module): read the action -> new action written.
 
     python scripts/bench_blender.py [--backend onnx|onnx_int8] [--frames 300] [--steps 50] [--repeat 3] [--threads N]
-                                    [--warm-up]
+                                    [--warm-up] [--style-preset NAME]
 
 The content is a real 30 fps Bandai Namco walk cropped to ``--frames`` frames (its action's manual frame range),
 the style another walk, both imported with Blender's own BVH importer (from ``../shared/data``, or ``--content`` /
@@ -44,6 +44,8 @@ def main() -> None:
     parser.add_argument("--threads", type=int, default=0, help="inference threads (0: the runtime's default)")
     parser.add_argument("--content", help="content BVH (default: a real walk from ../shared/data)")
     parser.add_argument("--style", help="style BVH")
+    parser.add_argument("--style-preset", default=None, metavar="NAME",
+                        help="style by this preset of the model instead of the style action (nothing to read)")
     parser.add_argument("--warm-up", action="store_true",
                         help="warm the model as the panel does when it is first drawn, wait 3 s, then time the "
                              "first transfer (the click)")  # fmt: skip
@@ -73,6 +75,8 @@ def main() -> None:
     settings.content_object = bpy.data.objects["content"]
     settings.content_action = action
     settings.style_action = bpy.data.actions["style"]
+    if args.style_preset:
+        settings.style_source, settings.style_preset = "PRESET", args.style_preset
     settings.backend = args.backend
     if args.steps is not None:
         settings.steps = args.steps

@@ -118,6 +118,31 @@ def scenario_scenes(out: dict, content: str) -> None:
     out["driven_muted"] = _attempt(bpy, content_object="driven", style_preset="elderly", steps=5)
 
 
+def scenario_shared_sampling(out: dict, content: str, style: str) -> None:
+    """Two armatures sampled in one pass (`rig_io.sample_actions`) give what each gives alone, and the scene is left
+    as found; an armature constrained to the other is sampled on its own turn."""
+    import bpy
+    import numpy as np
+
+    from addon import rig_io
+    from scenarios import _import_bvh, _register_repo_addon
+
+    _register_repo_addon()
+    walker, old = _import_bvh(content, "walk", scale=0.01), _import_bvh(style, "old", scale=0.01)
+    scene = bpy.context.scene
+    requests = [(obj, bpy.data.actions[obj.name], rig_io.armature_rig(obj, scene)) for obj in (walker, old)]
+    alone = [rig_io.sample_action(bpy.context, *request) for request in requests]
+    scene.frame_set(7)
+    together = rig_io.sample_actions(bpy.context, requests)
+    out["frame_after"] = scene.frame_current
+    out["same"] = [bool(np.array_equal(a.positions, b.positions) and np.array_equal(a.frames, b.frames)
+                        and np.array_equal(a.local_rotations, b.local_rotations)) for a, b in zip(alone, together)]
+    out["independent"] = rig_io._independent(walker, old)
+    copy = old.constraints.new("COPY_LOCATION")  # the style armature now follows the content armature
+    copy.target = walker
+    out["dependent"] = not rig_io._independent(walker, old)
+
+
 ROTATION_MODES = ("QUATERNION", "AXIS_ANGLE", "XYZ", "XZY", "YXZ", "YZX", "ZXY", "ZYX")
 
 

@@ -82,3 +82,14 @@ def test_every_rotation_mode_is_read_and_written_in_the_bones_own_mode(rotation_
     np.testing.assert_allclose(np.array(out["content_joints"]), reference, atol=1e-3)
     np.testing.assert_allclose(np.array(out["result_joints"]), np.array(rotation_modes["QUATERNION"]["result_joints"]),
                                atol=1e-3)  # fmt: skip
+
+
+def test_armatures_sampled_in_one_pass_give_what_each_gives_alone(blender_python: str, clip_paths: dict[str, Path],
+                                                                  tmp_path: Path) -> None:  # fmt: skip
+    """The content and the style armature share each frame's evaluation (the add-on's read takes half the frame
+    changes), with the same motions as sampled one by one; armatures that depend on each other take turns."""
+    out = run_scenario(blender_python, "shared_sampling", clip_paths["walk"], clip_paths["old"], tmp_path=tmp_path,
+                       script=HERE / "scene_scenarios.py")  # fmt: skip
+    assert out["same"] == [True, True]
+    assert out["frame_after"] == 7
+    assert out["independent"] and out["dependent"]
