@@ -27,14 +27,13 @@ SMOOTHING_FRAMES = 2.0  # Gaussian sigma (frames at 20 fps) of the support veloc
 def treadmill_travel(joints_m: np.ndarray, fps: float = FPS) -> np.ndarray | None:
     """The horizontal travel ``(T, 3)`` (metres, y = 0, frame 0 at 0) that keeps the supporting foot of an in-place
     locomotion clip ``joints_m (T, 22, 3)`` still; None when the clip travels by itself or its feet do not say
-    "walking on the spot" (idles, dances, turns on the spot), and for clips shorter than `MIN_SECONDS`: on the
-    one-second cycles of the Quaternius characters the travelling result, put back in place, is written onto the rig
-    with its toes up to 3 cm from the pipeline's (measured in the add-on's game-rig test; not yet understood), so
-    short cycles keep the old behaviour until that is found."""
+    "walking on the spot" (idles, dances, turns on the spot). Game cycles are short (the Quaternius walk: 1.1 s); they
+    are treated like long clips (left alone, the model gave them back standing: the ankle's swing about the pelvis
+    0.4 cm against the content's 86)."""
     joints = np.asarray(joints_m, dtype=np.float64)
-    duration_s = (len(joints) - 1) / fps
-    if joints.ndim != 3 or duration_s < MIN_SECONDS:
+    if joints.ndim != 3 or len(joints) < 3:
         return None
+    duration_s = (len(joints) - 1) / fps
     root_path_m = np.linalg.norm(np.diff(joints[:, 0, [0, 2]], axis=0), axis=-1).sum()
     if root_path_m / duration_s > MAX_ROOT_SPEED_M_S:
         return None

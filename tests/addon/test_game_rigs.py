@@ -154,6 +154,11 @@ def test_quaternius_walk_takes_a_style(
     assert at_frames["content_vs_produced_ankle_from_hip_m"] > 10 * max(at_frames["ankle_from_hip_error_m"], 0.01)
     assert out["untouched_frames"][0] >= out["untouched_frames"][1] // 3
 
+    # The result walks: its ankle swings about the pelvis (an in-place cycle came back standing, 0.4 cm against the
+    # content's 86, before short cycles got their treadmill travel).
+    swing = out["smpl"]["ankle_swing_m"]
+    assert swing["result"] > 0.3 * swing["content"], swing
+
     # The walk loops (its last frame is its first): so does the result, in the root bone's frame.
     loop = out["rig_first_last_m"]
     assert loop["content"] < 0.001
@@ -165,7 +170,9 @@ def test_quaternius_walk_takes_a_style(
         assert "IK controls Foot.L, Foot.R, PoleTarget.L, PoleTarget.R keyed to match" in out["controls"]
         assert out["ik_constraints_kept"]
         assert out["ik_vs_fk_ankle_m"] < 0.005, out["ik_vs_fk_ankle_m"]
-        assert out["ik_vs_fk_knee_m"] < 0.03, out["ik_vs_fk_knee_m"]
+        # the poles keep their place about the chains as in the content: where the result's stride differs, the
+        # solved knee leaves the written one by up to 3.2 cm (the in-place walks with their treadmill travel)
+        assert out["ik_vs_fk_knee_m"] < 0.04, out["ik_vs_fk_knee_m"]
     assert out["live_result"] == ["FINISHED"] and out["live_same_action"]
     assert out["live_foot_on_shin_gap_m"] <= out["content_foot_on_shin_gap_m"] + 0.001
 
