@@ -240,7 +240,7 @@ def build_dataset(
     """Build the data set from ``source`` into ``out_dir``; returns the index. ``limit`` keeps the first N clips;
     ``skeleton``: the retargeting convention (a model trains on a data set of its own ``skeleton``); ``motion``:
     add the unlabelled motion archives found in ``source`` (`MOTION_ARCHIVES`; not with ``limit``)."""
-    from tqdm import tqdm
+    from .progress import progress_bar
 
     out_dir = Path(out_dir)
     check_output_dir(out_dir)
@@ -269,7 +269,8 @@ def build_dataset(
     feature_rows: list[np.ndarray] = []
     joint_start = feature_start = 0
     labels_of = dict(labelled)
-    bar = tqdm(_converted(jobs, workers), total=len(jobs), desc="converting clips", unit="clip", disable=not progress)
+    bar = progress_bar(_converted(jobs, workers), total=len(jobs), desc="converting clips", unit="clip",
+                       disable=not progress)  # fmt: skip
     for path, joints, features, reason in bar:
         if joints is None:
             skipped.append({"name": path.stem, "reason": reason})
@@ -290,8 +291,8 @@ def build_dataset(
     family_of = {path: family for family, path in motion_found}
     motion_jobs = [(path, None, skeleton) for _, path in motion_found]
     motion_records: list[ClipRecord] = []
-    bar = tqdm(_converted(motion_jobs, workers), total=len(motion_jobs), desc="converting motion clips", unit="clip",
-               disable=not progress or not motion_jobs)  # fmt: skip
+    bar = progress_bar(_converted(motion_jobs, workers), total=len(motion_jobs), desc="converting motion clips",
+                       unit="clip", disable=not progress or not motion_jobs)  # fmt: skip
     for path, joints, features, reason in bar:
         if joints is None:
             skipped.append({"name": path.stem, "reason": reason})

@@ -662,9 +662,9 @@ def render_preview(
 
     frames = _iter_frames(geos, n_out, size_px, pad_even=pad_even)
     if progress:
-        from tqdm.auto import tqdm
+        from .progress import progress_bar
 
-        frames = tqdm(frames, total=n_out, desc=f"preview {out_path.name}", unit="frame", leave=False)
+        frames = progress_bar(frames, total=n_out, desc=f"preview {out_path.name}", unit="frame", leave=False)
 
     def write(tmp: Path) -> None:
         if ext == ".gif":

@@ -94,8 +94,6 @@ def evaluate(args: argparse.Namespace) -> dict[str, Any]:
     """Run the evaluation described by the parsed arguments; returns the report (also written to ``args.out``)."""
     from dataclasses import asdict
 
-    from tqdm import tqdm
-
     from ..data import default_cache_dir, default_dataset_dir
     from ..evaluation.clips import EvalDataError, open_clips
     from ..evaluation.evaluator import (
@@ -113,6 +111,7 @@ def evaluate(args: argparse.Namespace) -> dict[str, Any]:
     from ..evaluation.pairs import Pair, make_pairs, reference_clips
     from ..evaluation.report import plot_tradeoff, quality_bar, write_preview, write_report
     from ..model_files import ModelFolder
+    from ..progress import progress_bar
     from ..runtime.onnx_backend import has_onnx_files
 
     started = time.perf_counter()
@@ -154,7 +153,7 @@ def evaluate(args: argparse.Namespace) -> dict[str, Any]:
     def keep(pair: Pair, row: RowSpec) -> bool:
         return pair.index in preview_indices and row.name in preview_rows
 
-    with tqdm(total=len(pairs), desc="eval pairs", unit="pair", file=sys.stderr) as bar:
+    with progress_bar(total=len(pairs), desc="eval pairs", unit="pair") as bar:
         results, kept = evaluator.run(rows, pairs, progress=lambda done, total: bar.update(1), keep=keep)
     summaries = [r.summary(pairs, reference_embeddings) for r in results]
     families = {}

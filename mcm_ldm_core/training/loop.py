@@ -45,6 +45,7 @@ from ..evaluation.config import EvalConfig
 from ..files import write_atomically
 from ..model_files import CONFIG_FILE, STATS_FILE, TRAINING_RUN_FILE
 from ..motion import Normalizer
+from ..progress import progress_bar
 from . import TrainingError
 from .distributed import Ranks, check_stage
 
@@ -257,8 +258,6 @@ def train_stage(
     """Train ``stage`` until ``train_cfg.max_steps`` steps or ``train_cfg.max_minutes`` (whole stage, across
     resumes); returns the stage's run.json entry (an empty dict on ranks other than 0). ``ranks``: this process
     among several (`distributed`): it computes its share of each batch, rank 0 alone validates and writes."""
-    from tqdm import tqdm
-
     name, device = stage.name, stage.device
     ranks = ranks or Ranks()
     check_stage(name, ranks)
@@ -361,8 +360,9 @@ def train_stage(
     last_validated = step if resume else -1
     val_text = ""
     log_target = log_path if ranks.main else Path(os.devnull)
-    with open(log_target, "a") as log_file, tqdm(desc=name, initial=step, unit="step", disable=not progress,
-                                                  dynamic_ncols=True) as bar:  # fmt: skip
+    # On a non-terminal the stage's own closing line (steps, minutes, best validation) says it all: no bar line.
+    with open(log_target, "a") as log_file, progress_bar(desc=name, initial=step, unit="step", disable=not progress,
+                                                          summary=False, dynamic_ncols=True) as bar:  # fmt: skip
         while not ranks.agree(step >= train_cfg.max_steps or elapsed() >= max_seconds, device):
             loss, parts = stage.loss(rng, generator)
             optimizer.zero_grad(set_to_none=True)
