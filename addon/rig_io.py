@@ -214,8 +214,7 @@ def _sample_together(
 ) -> list[SampledMotion]:
     """Sample independent armatures in one pass over the union of their actions' frames."""
     scene = context.scene
-    frames = [np.arange(animdata.frame_range(action)[0], animdata.frame_range(action)[1] + 1)
-              for _, action, _ in requests]  # fmt: skip
+    frames = [np.arange(start, end + 1) for start, end in (animdata.frame_range(a) for _, a, _ in requests)]
     orders = [[obj.pose.bones.find(name) for name in rig.bone_names] for obj, _, rig in requests]
     matrices = [np.empty((len(f), len(order), 4, 4), dtype=np.float64) for f, order in zip(frames, orders)]
     buffers = [np.empty(len(obj.pose.bones) * 16, dtype=np.float32) for obj, _, _ in requests]

@@ -14,10 +14,10 @@ from pathlib import Path
 import numpy as np
 
 from ..config import ModelConfig
+from ..cpu_load import idle_cores
 from ..model_files import ModelFolder, ModelNotFoundError
 from ..options import PRECISIONS
 from .backend import BackendError, check_guidance_argument
-from ..cpu_load import idle_cores
 
 ONNX_FILES = {
     "vae_encoder": "vae_encoder.onnx",
@@ -139,9 +139,13 @@ class OnnxBackend:
         for graph in graph_names(folder.config):
             path = folder.path / graph_file(graph, precision)
             options = looped if graph in SAMPLING_GRAPHS else once
+            # Folding the float16 -> float32 weight casts into constants is most of a session's creation time
+            # (about 75 of 120 ms for the five graphs on the 2-core CPU). It pays for the sampling graphs, run at
+            # every step; a graph run once per transfer casts its weights as it runs (the same numbers, no slower).
+            not_folded = [] if graph in SAMPLING_GRAPHS else ["ConstantFolding"]
             try:
                 self._sessions[graph] = ort.InferenceSession(str(path), options, providers=["CPUExecutionProvider"],
-                                                             disabled_optimizers=_disabled_optimizers(graph))
+                                                             disabled_optimizers=not_folded)
             except Exception as error:  # onnxruntime raises its own exception types for broken graphs or weights
                 first_line = str(error).strip().splitlines()[0] if str(error).strip() else type(error).__name__
                 raise ModelNotFoundError(f"{path}: unreadable ONNX graph or weights ({first_line})") from None
@@ -201,16 +205,6 @@ class OnnxBackend:
         else:  # the guided denoiser graph encodes the content itself
             inputs.update(z_content=_float32(z_content), guidance=_float32(guidance))
         return self._run("denoiser", **inputs)[0]
-
-
-# Folding the graphs' float16 -> float32 weight casts into constants is most of a session's creation time (about
-# 75 of 120 ms for the five graphs on the 2-core CPU). It pays for the sampling graphs, run at every step; a graph
-# run once per transfer casts its weights as it runs instead (the same numbers, no slower on these small graphs).
-FOLDED_GRAPHS = SAMPLING_GRAPHS
-
-
-def _disabled_optimizers(graph: str) -> list[str]:
-    return [] if graph in FOLDED_GRAPHS else ["ConstantFolding"]
 
 
 def _check_weights(session, path: Path) -> None:  # session: onnxruntime.InferenceSession
