@@ -13,7 +13,7 @@ from bpy.props import (
     StringProperty,
 )
 
-from mcm_ldm_core.options import GUIDANCE_LIMITS, STEPS_LIMITS, STRENGTH_LIMITS, sampling_ranges
+from mcm_ldm_core.options import GUIDANCE_LIMITS, STEPS_LIMITS, STRENGTH_LIMITS, TRAJECTORIES, sampling_ranges
 
 from . import engine, live
 
@@ -24,10 +24,12 @@ BACKEND_ITEMS = [
      "different result of the same quality"),
     ("torch", "Torch", "PyTorch, when it is importable in Blender's Python"),
 ]
-TRAJECTORY_ITEMS = [
-    ("keep", "Keep", "the content's exact root path and heading"),
-    ("model", "Model", "the root path the model generates"),
-]
+TRAJECTORY_LABELS = {  # a name and a tooltip for each of the options' trajectories
+    "keep": ("Keep", "the content's exact root path and heading"),
+    "model": ("Model", "the model's root motion (sway, heading) along the content's route"),
+    "free": ("Free", "the root path exactly as the model generates it, drift included"),
+}
+TRAJECTORY_ITEMS = [(name, *TRAJECTORY_LABELS[name]) for name in TRAJECTORIES]
 REST_ITEMS = [
     ("REST", "Rest Pose", "the armature's rest pose is its T-pose (A-poses and bent limbs are detected and corrected)"),
     ("FRAME", "Frame", "a frame of the action in which the character stands in a T-pose (models of the canonical "

@@ -3,14 +3,17 @@
 Everything works on SMPL-22 joint positions ``(T, 22, 3)`` in metres at 20 fps, Y up, floor at y = 0.
 
 Foot lock, per foot joint (ankle, toe) and per contact run of that joint: the joint is pinned at its mean position
-over the frames of the run where it rests on the floor (within 1 cm of the run's lowest height). The pin lets go
+over the frames of the run where it rests on the floor (within 1 cm of the run's lowest height); a toe pin within
+8 cm of the floor is put on it, and the ankle moves with it (a stance that hovers above the floor or sinks into it
+is a decoding error; a foot on a step stands higher and is left there). The pin lets go
 as the joint rises: the ankle within 1..3 cm (a heel-off is not pulled down), the toe only within 4..6 cm, so the
 toe stays put until it has left the floor; beyond the run the correction fades out linearly over ``BLEND_FRAMES``
 frames (offset blending: no pops). Sampled motion is not always clean, so: contact frames where the joint glides
 faster than 2 m/s are not pinned; a run that drifts further than 20 cm is pinned in pieces, the foot stepping from
 one pin to the next; a correction that is let go changes by at most 3 cm per frame; and a foot that still moves as
-fast as the skate metric calls skating within 5 cm of the floor is lifted clear of it (swing clearance), never a
-foot that stands still, and once more where the solved leg still drags.
+fast as the skate metric calls skating within 5 cm of the floor is lifted clear of it between the frames where it
+leaves and reaches the floor (swing clearance), never a foot that stands still, and once more where the solved leg
+still drags.
 The ankle target is reached by an analytic two-bone IK of hip -> knee -> ankle (the hip stays, the knee stays in
 the plane of hip, original knee and target, both bone lengths are kept; an unreachable target is approached along
 the hip-target line). The toe then points from the solved ankle towards its own target (foot length kept), so a
@@ -38,15 +41,21 @@ PIN_MAX_STEP_M = 0.1
 # pinned on its own: a foot shuffling along the floor takes short steps instead of being dragged back a stride.
 PIN_MAX_SPAN_M = 0.2
 PIECE_GAP_FRAMES = 2  # frames between two pieces of a cut run, over which the foot moves on to its next pin
+# A toe pin this close to the floor (above or below) is put on it, and the foot moves with it: the decoder's planted
+# toes hover a few centimetres up or sink into the floor. Steps and kerbs (10 cm and more) stay as they are.
+FLOOR_SNAP_M = 0.08
 # Swing clearance: where a foot (after pinning) still skates by the metric's definition (within 5 cm of the floor
 # and over 0.5 m/s, also in a 5-frame average), it is in swing, and its toe is raised to this height (the data's
-# swinging toes clear 5 cm; sampled ones often drag), the lift ramping in and out over SWING_RAMP_FRAMES frames
-# (not into frames where the toe stands still: a planted foot stays on the floor, it does not hover). The
+# swinging toes clear 5 cm; sampled ones often drag) between the frame it leaves the floor and the frame it lands
+# on it, the lift ramping in and out over SWING_RAMP_FRAMES frames (not into frames where the toe stands still: a
+# planted foot stays on the floor, it does not hover; and a ramp leaves its frame on the floor, below
+# SWING_RAMP_CEILING_M: the step's first and last frames touch the floor, as a real step does). The
 # whole foot is lifted (the leg IK bends the knee), fully where the knee is at least BENT_KNEE_M off the hip-ankle
 # line and less on a straighter leg, whose knee direction is too uncertain to bend it further.
 SWING_CLEARANCE_M = 0.075
 BENT_KNEE_M = 0.1
 SWING_RAMP_FRAMES = 2
+SWING_RAMP_CEILING_M = 0.045
 # Where a pin is partly held (fading in or out, or letting go as the joint rises), its correction changes by at most
 # this per frame (0.6 m/s), so releasing a pin never makes the joint jump.
 CORRECTION_MAX_STEP_M = 0.03
@@ -169,16 +178,18 @@ def split_by_span(points: np.ndarray, start: int, stop: int, max_span_m: float, 
 
 
 def pin_offsets(points: np.ndarray, contact: np.ndarray, hold: tuple[float, float],
-                blend_frames: int = BLEND_FRAMES) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
+                blend_frames: int = BLEND_FRAMES, floor_y: float | None = None
+                ) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
     """Corrections ``(T, 3)`` that pin one joint's track ``points (T, 3)`` over its contact runs, and the pin
     weights ``(T,)`` in 0..1.
 
     Contact frames where the joint glides (moves more than ``PIN_MAX_STEP_M`` to and from its neighbours) are not
     pinned. Each remaining run is extended over neighbouring frames below its release height that move little,
     then cut where it drifts further than ``PIN_MAX_SPAN_M`` (:func:`split_by_span`, ``PIECE_GAP_FRAMES`` apart).
-    Each piece pins at the mean position of its *rest* frames (within ``REST_HEIGHT_M`` of its lowest height);
-    between two pieces the joint moves from one pin to the next at an even pace. ``hold = (full, release)``: inside
-    a piece the correction is ``weight * (pin - position)`` with a weight of 1 up to ``full`` metres above that
+    Each piece pins at the mean position of its *rest* frames (within ``REST_HEIGHT_M`` of its lowest height), put
+    at the height ``floor_y`` (metres) when given and the pin is within ``FLOOR_SNAP_M`` of it; between two pieces
+    the joint moves from one pin to the next at an even pace. ``hold = (full, release)``: inside a piece the
+    correction is ``weight * (pin - position)`` with a weight of 1 up to ``full`` metres above that
     lowest height, fading to 0 at ``release`` (a heel lifting off is let go; a toe is held until it has left the
     floor). Beyond a run, the correction of its first/last frame fades linearly to 0 over ``blend_frames`` frames;
     corrections of nearby runs add up. Wherever the pin is not fully held, the correction's change per frame is
@@ -199,6 +210,8 @@ def pin_offsets(points: np.ndarray, contact: np.ndarray, hold: tuple[float, floa
         for a, b in split_by_span(points, start, stop, PIN_MAX_SPAN_M, PIECE_GAP_FRAMES):
             lowest = points[a:b, 1].min()
             pin = points[a:b][points[a:b, 1] <= lowest + REST_HEIGHT_M].mean(axis=0)
+            if floor_y is not None and abs(pin[1] - floor_y) < FLOOR_SNAP_M:
+                pin[1] = floor_y
             hold_weight = np.clip((release - (points[a:b, 1] - lowest)) / (release - full), 0.0, 1.0)
             offsets[a:b] += hold_weight[:, None] * (pin - points[a:b])
             weights[a:b] += hold_weight
@@ -292,9 +305,13 @@ def two_bone_ik(
 def swing_lift(toe_m: np.ndarray, fps: float = FPS) -> np.ndarray:
     """Heights ``(T,)`` in metres to raise a toe track ``toe_m (T, 3)`` by so that it clears ``SWING_CLEARANCE_M``
     wherever it skates by :func:`foot_skate_ratio`'s definition (below ``SKATE_HEIGHT_M`` in two adjacent frames,
-    faster than ``SKATE_SPEED_M_S`` also in a ``SKATE_SMOOTH_FRAMES`` moving average; both frames are raised); the
-    lift ramps linearly to zero over ``SWING_RAMP_FRAMES`` frames on each side, but never into a frame where the toe
-    stands still (no faster than ``SKATE_SPEED_M_S`` to either neighbour): a planted foot stays on the floor."""
+    faster than ``SKATE_SPEED_M_S`` also in a ``SKATE_SMOOTH_FRAMES`` moving average).
+
+    Of each run of skating steps, the frames between the first and the last are raised: the toe leaves the floor
+    in the first and reaches it in the last (a single skating step raises its higher frame). The lift ramps down
+    over ``SWING_RAMP_FRAMES`` frames on each side, no higher than ``SWING_RAMP_CEILING_M`` (a ramped frame stays on
+    the floor) and never into a frame where the toe stands still (no faster than ``SKATE_SPEED_M_S`` to either
+    neighbour): a planted foot stays on the floor."""
     if len(toe_m) < 2:
         return np.zeros(len(toe_m))
     speed = _horizontal_speed(toe_m, fps)  # (T-1,)
@@ -302,15 +319,21 @@ def swing_lift(toe_m: np.ndarray, fps: float = FPS) -> np.ndarray:
     skating = (
         low[:-1] & low[1:] & (speed > SKATE_SPEED_M_S) & (_moving_average(speed, SKATE_SMOOTH_FRAMES) > SKATE_SPEED_M_S)
     )
-    raised = np.r_[skating, False] | np.r_[False, skating]
+    raised = np.zeros(len(toe_m), dtype=bool)
+    for first, last in contact_runs(skating):  # steps first .. last - 1: frames first .. last
+        if last - first > 1:
+            raised[first + 1 : last] = True
+        else:
+            raised[first + int(toe_m[first + 1, 1] >= toe_m[first, 1])] = True
     planted = (np.r_[speed[:1], speed] <= SKATE_SPEED_M_S) & (np.r_[speed, speed[-1:]] <= SKATE_SPEED_M_S)
     needed = np.where(raised, SWING_CLEARANCE_M - toe_m[:, 1], 0.0)
-    lift = needed.copy()
+    ramp = np.zeros(len(toe_m))
     for k in range(1, SWING_RAMP_FRAMES + 1):
-        ramp = 1.0 - k / (SWING_RAMP_FRAMES + 1)
-        lift[k:] = np.maximum(lift[k:], ramp * needed[:-k])
-        lift[:-k] = np.maximum(lift[:-k], ramp * needed[k:])
-    return np.where(planted & ~raised, 0.0, lift)
+        share = 1.0 - k / (SWING_RAMP_FRAMES + 1)
+        ramp[k:] = np.maximum(ramp[k:], share * needed[:-k])
+        ramp[:-k] = np.maximum(ramp[:-k], share * needed[k:])
+    ramp = np.minimum(ramp, np.maximum(SWING_RAMP_CEILING_M - toe_m[:, 1], 0.0))
+    return np.where(raised, needed, np.where(planted, 0.0, ramp))
 
 
 def _solve_leg(joints: np.ndarray, leg: tuple[int, int, int, int], ankle_offset: np.ndarray, toe_offset: np.ndarray,
@@ -330,8 +353,17 @@ def _solve_leg(joints: np.ndarray, leg: tuple[int, int, int, int], ankle_offset:
                                wanted_toe - new_ankle, foot))  # fmt: skip
     new_toe = new_ankle + foot_length * direction
     # Turning the foot about the solved ankle must not push the toe through the floor (y = 0), nor lower than it
-    # already was.
-    new_toe[:, 1] = np.maximum(new_toe[:, 1], np.minimum(joints[:, toe, 1], 0.0))
+    # already was: such a toe turns up about the ankle to that height, its heading kept (and the foot's length,
+    # unless the ankle is further than a foot's length above that height).
+    lowest = np.minimum(joints[:, toe, 1], 0.0)
+    below = new_toe[:, 1] < lowest
+    if below.any():
+        length = foot_length[below, 0]
+        drop = np.minimum(new_ankle[below, 1] - lowest[below], length)  # of the toe below the ankle
+        flat = direction[below][:, [0, 2]]
+        flat = np.where(np.linalg.norm(flat, axis=-1, keepdims=True) > _EPS, flat, foot[below][:, [0, 2]])
+        reach = np.sqrt(np.maximum(length**2 - drop**2, 0.0))[:, None] * quaternion.unit(flat)  # (N, 2) horizontal
+        new_toe[below] = new_ankle[below] + np.stack([reach[:, 0], -drop, reach[:, 1]], axis=-1)
     return new_knee, new_ankle, new_toe
 
 
@@ -352,13 +384,18 @@ def lock_feet(joints_m: np.ndarray, contacts: np.ndarray | None = None, *, fps: 
     left_hip, right_hip = smpl22.JOINT_INDEX["left_hip"], smpl22.JOINT_INDEX["right_hip"]
     forward = quaternion.unit(np.cross(joints[:, left_hip] - joints[:, right_hip], _UP))  # left = +X, up = +Y -> +Z
     for (hip, knee, ankle, toe), (ankle_col, toe_col) in LEGS:
-        ankle_offset, ankle_weight = pin_offsets(joints[:, ankle], contacts[:, ankle_col], ANKLE_HOLD_M, blend_frames)
-        toe_offset, toe_weight = pin_offsets(joints[:, toe], contacts[:, toe_col], TOE_HOLD_M, blend_frames)
+        toe_offset, toe_weight = pin_offsets(joints[:, toe], contacts[:, toe_col], TOE_HOLD_M, blend_frames, 0.0)
+        # The foot goes with its toe onto the floor: the ankle is moved by the same height before it is pinned.
+        unfloored, _ = pin_offsets(joints[:, toe], contacts[:, toe_col], TOE_HOLD_M, blend_frames)
+        floor_shift = (toe_offset - unfloored) * _UP  # (T, 3) vertical
+        ankle_offset, ankle_weight = pin_offsets(joints[:, ankle] + floor_shift, contacts[:, ankle_col], ANKLE_HOLD_M,
+                                                 blend_frames)  # fmt: skip
+        ankle_offset = ankle_offset + floor_shift
         # Raised where the pinned foot still drags (the whole foot), as far as the knee is bent: lifting a straight
         # leg would flip its knee.
         bent = np.clip(_distance_to_line(joints[:, knee], joints[:, hip], joints[:, ankle]) / BENT_KNEE_M, 0.0, 1.0)
         lift = (swing_lift(joints[:, toe] + toe_offset, fps) * bent)[:, None] * _UP  # (T, 3)
-        if not (ankle_weight.any() or toe_weight.any() or lift.any()):
+        if not (ankle_weight.any() or toe_weight.any() or lift.any()):  # (a floor shift comes with a toe pin)
             continue
         leg = _solve_leg(joints, (hip, knee, ankle, toe), ankle_offset, toe_offset, toe_weight, lift, forward)
         # The solved toe differs a little from the pinned track the lift was computed on: where it still drags,

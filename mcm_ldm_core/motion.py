@@ -330,6 +330,30 @@ def features_from_joints(joints_m: np.ndarray, fps: float = FPS, *, continuous_h
     return feats.astype(np.float32)
 
 
+def _root_and_heading(feats: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The root positions ``(..., N, 3)`` (metres, XZ from the origin) and inverse headings ``(..., N, 4)`` of
+    checked features ``(..., N, 263)``: the yaw and root velocities integrated as `joints_from_features` does."""
+    yaw_velocity = feats[..., 0]
+    half_angle = np.zeros_like(yaw_velocity)
+    half_angle[..., 1:] = np.cumsum(yaw_velocity[..., :-1], axis=-1)
+    heading = np.zeros(feats.shape[:-1] + (4,))
+    heading[..., 0] = np.cos(half_angle)
+    heading[..., 2] = np.sin(half_angle)
+    heading_inv = quat.qinv(heading)
+    root = np.zeros(feats.shape[:-1] + (3,))
+    root[..., 1:, 0] = feats[..., :-1, 1]
+    root[..., 1:, 2] = feats[..., :-1, 2]
+    root = np.cumsum(quat.qrot(heading_inv, root), axis=-2)
+    root[..., 1] = feats[..., 3]
+    return root, heading_inv
+
+
+def root_from_features(feats: np.ndarray) -> np.ndarray:
+    """The root (pelvis) positions ``(N, 3)`` in metres of features ``(N, 263)``, as `joints_from_features`
+    places them (the first at the origin in XZ), without rebuilding the other joints."""
+    return _root_and_heading(_check_features(feats))[0].astype(np.float32)
+
+
 def joints_from_features(feats: np.ndarray, *, with_final_frame: bool = False) -> np.ndarray:
     """HumanML3D's ``recover_from_ric``: features ``(N, 263)`` or ``(B, N, 263)`` -> joints ``(..., N, 22, 3)``.
 
@@ -342,20 +366,7 @@ def joints_from_features(feats: np.ndarray, *, with_final_frame: bool = False) -
     then gives T frames again; without it the last input frame is lost (HumanML3D's behaviour).
     """
     feats = _check_features(feats)
-    yaw_velocity = feats[..., 0]
-    half_angle = np.zeros_like(yaw_velocity)
-    half_angle[..., 1:] = np.cumsum(yaw_velocity[..., :-1], axis=-1)
-    heading = np.zeros(feats.shape[:-1] + (4,))
-    heading[..., 0] = np.cos(half_angle)
-    heading[..., 2] = np.sin(half_angle)
-    heading_inv = quat.qinv(heading)
-
-    root = np.zeros(feats.shape[:-1] + (3,))
-    root[..., 1:, 0] = feats[..., :-1, 1]
-    root[..., 1:, 2] = feats[..., :-1, 2]
-    root = np.cumsum(quat.qrot(heading_inv, root), axis=-2)
-    root[..., 1] = feats[..., 3]
-
+    root, heading_inv = _root_and_heading(feats)
     local = feats[..., RIC_POSITIONS].reshape(feats.shape[:-1] + (NUM_JOINTS - 1, 3))
     local = quat.qrot(heading_inv[..., None, :], local)
     local[..., 0] += root[..., None, 0]

@@ -9,7 +9,8 @@ add-on (its properties, operator and request), the Blender batch command, the ev
 - ``strength``: the edit strength S in (0, 1] (SDEdit, diffusers' img2img ``strength``): S = 1 starts from pure
   noise; S < 1 runs the last ``round(S * steps)`` steps from the content's own latent noised to that step, so a low
   strength keeps more of the content's timing and poses.
-- ``seed``, ``trajectory`` (``keep``: the content's exact root path; ``model``: the model's), ``foot_lock``.
+- ``seed``, ``trajectory`` (``keep``: the content's exact root path; ``model``: the model's root motion on the
+  content's route, its slow drift removed; ``free``: the model's root path as generated), ``foot_lock``.
 - ``backend``, ``device``, ``precision``, ``threads``: where the networks run (used when a session opens).
 
 Defaults: ``guidance``, ``steps`` and ``strength`` are the model's (``[diffusion]`` of its ``config.toml``).
@@ -30,7 +31,7 @@ from .config import ModelConfig
 GUIDANCE_LIMITS = (0.0, 20.0)
 STEPS_LIMITS = (1, 1000)
 STRENGTH_LIMITS = (0.0, 1.0)  # the lower bound is excluded: S = 0 would run no step
-TRAJECTORIES = ("keep", "model")
+TRAJECTORIES = ("keep", "model", "free")
 BACKENDS = ("auto", "onnx", "torch")
 DEVICES = ("auto", "cpu", "cuda")
 PRECISIONS = ("float32", "int8")  # int8: the ONNX backend's quantized sampling graphs

@@ -17,7 +17,9 @@ there are no seams in the trajectory either. The recovered joints get SMPL-22's 
 Trajectory ``"keep"`` copies the content's root yaw velocity, root x/z velocity (dims 0..2, exactly the
 trajectory condition) and the root's local x/z velocity (dims 193, 195) into the output features before the joints
 are recovered: the output's root path and heading are the content's exactly (up to float32), while the root height
-and the whole body around the root stay the model's. ``"model"`` keeps the model's own root dims.
+and the whole body around the root stay the model's. ``"model"`` keeps the model's own root dims, and then moves
+the recovered joints along the content's route (`~mcm_ldm_core.route.follow_route`: the path's slow drift from
+the content's removed, its sway and heading kept); ``"free"`` leaves the model's root path as decoded, drift and all.
 
 Conditions are cached in a `StyleTransferSession`: the VAE encoding and trajectory embedding of the content and the
 style embedding are computed once; ``run(options)`` only samples, denoises and decodes. Every setting of a run is a
@@ -53,8 +55,10 @@ from .motion import (
     features_from_joints,
     gaussian_smooth,
     joints_from_features,
+    root_from_features,
 )
 from .runtime import Backend, load_backend
+from .route import follow_route
 from .treadmill import treadmill_travel
 
 MIN_CONTENT_FRAMES = 10  # 0.5 s at 20 fps: the shortest content clip accepted (joints; features: one row fewer)
@@ -411,6 +415,8 @@ class StyleTransferSession:
         # positions (a 1-4 cm jump): hold the last pose around the root instead, moved as the root moves.
         joints[-1] = joints[-2] + (joints[-1, :1] - joints[-2, :1])
         joints = with_skeleton_lengths(joints)
+        if trajectory == "model":  # the model's root motion, its slow drift from the content's route removed
+            joints = follow_route(joints, root_from_features(content.features))
         contacts = features[:, FOOT_CONTACTS] > CONTACT_PROBABILITY
         contacts = np.concatenate([contacts, contacts[-1:]])
         if foot_lock:

@@ -160,7 +160,8 @@ def add_sampling_arguments(parser: argparse.ArgumentParser, *, trajectory: bool 
     parser.add_argument("--seed", type=int, default=None, help="random seed (default 0)")
     if trajectory:
         parser.add_argument("--trajectory", choices=TRAJECTORIES, default=None,
-                            help="keep the content's root path (default) or use the model's")  # fmt: skip
+                            help="keep: the content's root path (default); model: the model's root motion along "
+                                 "the content's route; free: the model's root path as generated")  # fmt: skip
         parser.add_argument("--no-foot-lock", action="store_true", help="do not pin the feet during contacts")
     add_backend_arguments(parser)
     parser.add_argument("--quiet", "-q", action="store_true", help="no progress and no backend line on stderr")

@@ -85,6 +85,7 @@ OURS_ROWS = (
     model_row("ours g 4.0", "ours", "ours", guidance=4.0),
     *(model_row(f"ours strength {s:g}", "ours", "ours", strength=s) for s in STRENGTH_SWEEP),
     model_row("ours trajectory model", "ours", "ours", trajectory="model"),
+    model_row("ours trajectory free", "ours", "ours", trajectory="free"),
     model_row("ours no foot lock", "ours", "ours", foot_lock=False),
     model_row("ours 20 steps (fast preview)", "ours", "ours", steps=20),
     model_row("ours 10 steps (fast preview)", "ours", "ours", steps=10),
@@ -94,8 +95,9 @@ INT8_ROW = model_row("ours int8 (ONNX)", "ours", "ours", precision="int8")  # th
 
 
 def ablation_rows(labels: Sequence[str]) -> list[RowSpec]:
-    """Ablation models run with the model's own trajectory (the trajectory condition is what one of them lacks)."""
-    return [model_row(f"{label} (trajectory model)", "ablation", label, trajectory="model") for label in labels]
+    """Ablation models run with the model's own root path as generated (the trajectory condition is what one of them
+    lacks)."""
+    return [model_row(f"{label} (trajectory free)", "ablation", label, trajectory="free") for label in labels]
 
 
 def full_rows(ablations: Sequence[str], int8: bool = False) -> list[RowSpec]:

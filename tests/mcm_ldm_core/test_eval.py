@@ -186,15 +186,15 @@ def test_eval_command_end_to_end_on_the_synthetic_data(synthetic: dict[str, Path
     report = json.loads((out / "report.json").read_text())
     names = [r["name"] for r in report["rows"]]
     assert names[:4] == [*(r.name for r in REFERENCE_ROWS), BASELINE_ROW.name] and DEFAULT_ROW in names
-    assert names[-1] == "same model (trajectory model)"
+    assert names[-1] == "same model (trajectory free)"
     rows = {r["name"]: r for r in report["rows"]}
     assert rows["content copy"]["tsi_m"] == pytest.approx(0.0, abs=1e-6)  # the content itself
     assert rows[DEFAULT_ROW]["tsi_m"] < 0.01  # trajectory "keep": the content's root path
     for row in report["rows"]:
         assert row["pairs"] == 4 and 0 <= row["cra"] <= 1 and 0 <= row["sra"] <= 1 and row["fmd"] >= 0
     assert rows[DEFAULT_ROW]["seconds_per_pair"] > 0 and rows["content copy"]["seconds_per_pair"] is None
-    # The same model as an ablation at trajectory "model" gives the "ours trajectory model" figures.
-    assert rows["same model (trajectory model)"]["sra"] == rows["ours trajectory model"]["sra"]
+    # The same model as an ablation at trajectory "free" gives the "ours trajectory free" figures.
+    assert rows["same model (trajectory free)"]["sra"] == rows["ours trajectory free"]["sra"]
     assert {item["criterion"] for item in report["bar"]} >= {"SRA >= 60 %", "FMD below the baseline's"}
     for name in ("report.md", "tradeoff.png", "preview.gif"):
         assert (out / name).stat().st_size > 0

@@ -11,6 +11,7 @@ from mcm_ldm_core.data import default_dataset_dir
 from mcm_ldm_core.demo_clip import demo_walk
 from mcm_ldm_core.footlock import (
     SWING_CLEARANCE_M,
+    SWING_RAMP_CEILING_M,
     contact_runs,
     detect_contacts,
     foot_skate_ratio,
@@ -158,18 +159,46 @@ def test_limit_rate_equals_its_frame_by_frame_definition() -> None:
 def test_swing_lift_raises_only_a_fast_toe_near_the_floor() -> None:
     toe = np.zeros((30, 3))
     toe[:, 1] = 0.01
-    toe[10:20, 2] = np.arange(1, 11) * 0.05  # 1 m/s along the floor for half a second, planted before and after
+    toe[10:20, 2] = np.arange(1, 11) * 0.05  # 1 m/s along the floor from frame 9 to 19, planted before and after
     toe[20:, 2] = 0.5
     lift = swing_lift(toe)
-    np.testing.assert_allclose((toe[:, 1] + lift)[9:20], SWING_CLEARANCE_M)  # both frames of each dragging step
+    height = toe[:, 1] + lift
+    np.testing.assert_allclose(height[10:19], SWING_CLEARANCE_M)  # in the air between leaving and reaching the floor
+    # The frames it leaves (9) and reaches (19) the floor in are ramped, but stay on it.
+    assert np.all(lift[[9, 19]] > 0.0) and np.all(height[[9, 19]] <= SWING_RAMP_CEILING_M + 1e-12)
     np.testing.assert_allclose(lift[:9], 0.0)  # the planted toe stays on the floor: no ramp into standing frames
     np.testing.assert_allclose(lift[20:], 0.0)
+    step = np.zeros((10, 3))
+    step[:, 1] = [0.01] * 4 + [0.02, 0.03] + [0.01] * 4
+    step[5:, 2] = 0.15  # a single dragging step (3 m/s), frame 4 -> 5: its higher frame (5) is raised
+    step_height = step[:, 1] + swing_lift(step)
+    np.testing.assert_allclose(step_height[5], SWING_CLEARANCE_M)
+    assert np.all(step_height[[4, 6]] <= SWING_RAMP_CEILING_M + 1e-12)  # frames 4 and 6 stay on the floor
     high = toe.copy()
     high[:, 1] = 0.08
     assert not swing_lift(high).any()  # a toe that clears the floor already is left alone
     slow = toe.copy()
     slow[:, 2] = np.arange(30) * 0.02  # 0.4 m/s: not a skate
     assert not swing_lift(slow).any()
+
+
+def test_a_planted_toe_near_the_floor_is_put_on_it_and_the_foot_moves_with_it() -> None:
+    """A standing foot lifted 6 cm (or sunk 3 cm in) stands on the floor after foot lock, ankle and toe moved by the
+    same height; a foot planted on a 15 cm step stays on the step."""
+    stand = demo_walk(2.0).astype(np.float64)[:1].repeat(30, axis=0)  # one pose held: both feet planted
+    stand[..., 1] -= stand[0, 10, 1]  # the left toe on the floor
+    contacts = np.ones((30, 4), dtype=bool)
+    forward = np.tile([0.0, 0.0, 1.0], (30, 1))
+    for shift, expected in ((0.06, 0.0), (-0.03, 0.0), (0.15, 0.15)):
+        moved = stand.copy()  # the left foot moved up or down by the leg's own IK: a leg of the same lengths
+        moved[:, 4], moved[:, 7] = two_bone_ik(stand[:, 1], stand[:, 4], stand[:, 7], stand[:, 7] + [0.0, shift, 0.0],
+                                               forward)  # fmt: skip
+        moved[:, 10] += moved[:, 7] - stand[:, 7]
+        locked = lock_feet(moved, contacts)
+        np.testing.assert_allclose(locked[:, 10, 1], expected, atol=1e-6)
+        np.testing.assert_allclose(locked[:, 7, 1], stand[:, 7, 1] + expected, atol=1e-6)
+        np.testing.assert_allclose(bone_lengths(locked), bone_lengths(stand), atol=1e-5)
+        np.testing.assert_allclose(locked[:, UPPER_AND_HIPS], stand[:, UPPER_AND_HIPS], atol=1e-6)
 
 
 def test_two_bone_ik_reaches_keeps_lengths_and_plane() -> None:

@@ -12,6 +12,8 @@ import pytest
 from mcm_ldm_core.config import load_config
 from mcm_ldm_core.demo_clip import demo_walk
 from mcm_ldm_core.diffusion import scaled_linear_alphas_cumprod
+from mcm_ldm_core.evaluation.metrics import trajectory_similarity_index
+from mcm_ldm_core.footlock import CORRECTION_MAX_STEP_M
 from mcm_ldm_core.model_files import (
     CONFIG_FILE,
     LDM_WEIGHTS_FILE,
@@ -406,8 +408,17 @@ def test_tiny_model_keeps_the_content_path(tiny_model: Path) -> None:
     content = demo_walk()
     keep = transfer(content, "proud", steps=3, model=tiny_model, device="cpu", foot_lock=False)
     np.testing.assert_allclose(keep.joints[:, 0, [0, 2]], content[:, 0, [0, 2]], atol=2e-3)
-    own = transfer(content, "proud", steps=3, model=tiny_model, device="cpu", trajectory="model")
-    assert np.abs(own.joints[:, 0, [0, 2]] - content[:, 0, [0, 2]]).max() > 0.05
+    free = transfer(content, "proud", steps=3, model=tiny_model, device="cpu", trajectory="free")
+    assert np.abs(free.joints[:, 0, [0, 2]] - content[:, 0, [0, 2]]).max() > 0.05
+    # "model": the same motion moved back onto the content's route (its drift removed), a horizontal shift of the
+    # whole body.
+    own = transfer(content, "proud", steps=3, model=tiny_model, device="cpu", trajectory="model", foot_lock=False)
+    free = transfer(content, "proud", steps=3, model=tiny_model, device="cpu", trajectory="free", foot_lock=False)
+    np.testing.assert_allclose(own.features, free.features)
+    shift = own.joints - free.joints
+    np.testing.assert_allclose(shift, np.broadcast_to(shift[:, :1], shift.shape), atol=1e-5)
+    np.testing.assert_allclose(shift[..., 1], 0.0, atol=1e-6)
+    assert trajectory_similarity_index(own.joints, content) < 0.5 * trajectory_similarity_index(free.joints, content)
 
 
 def test_tiny_model_minute_long_output_has_no_seams(tiny_model: Path) -> None:
@@ -428,21 +439,27 @@ def test_tiny_model_minute_long_output_has_no_seams(tiny_model: Path) -> None:
 # The largest frame-to-frame joint move (20 fps) in the built data set's 180 walk clips (train + val), per skeleton
 # (the canonical one has HumanML3D's proportions): legacy 0.3344 m, canonical 0.3369 m. A jump (a seam between
 # windows, a foot pin letting go) is a discontinuity far beyond that; a fast arm swing may graze it, hence the
-# margin (the canonical model's "normal" minute at 10 steps: 0.3372 m).
+# margin (the canonical model's "normal" minute at 10 steps, guidance 5, strength 0.7: 0.3278 m).
 REAL_WALK_MAX_JUMP_M = {"legacy": 0.3344, "canonical": 0.3369}
 JUMP_MARGIN = 1.02
+# Foot lock lets a pin go at CORRECTION_MAX_STEP_M per frame at most, so a toe released in its fastest swing frame
+# may move that much further than the sampled toe did (0.360 m against 0.328 m in that minute); the knee and ankle
+# that the leg IK moves with it, a few millimetres more.
+LOCK_STEP_MARGIN_M = CORRECTION_MAX_STEP_M + 0.005
 
 
 @pytest.mark.parametrize("style", ["elderly", "normal"])
 def test_shipped_model_minute_of_walking_has_no_jumps(style: str) -> None:
-    """A minute of the built-in walk through the shipped model (foot lock on): no joint moves further in one frame
-    than any joint of a real walk does, and the root path is the content's."""
+    """A minute of the built-in walk through the shipped model: no joint moves further in one frame than any joint
+    of a real walk does, foot lock adds no more than its release rate, and the root path is the content's."""
     content = demo_walk(60.0)
     result = transfer(content, style, steps=10, seed=0)
+    unlocked = transfer(content, style, steps=10, seed=0, foot_lock=False)
     assert result.joints.shape == content.shape
     np.testing.assert_allclose(result.joints[:, 0, [0, 2]], content[:, 0, [0, 2]], atol=5e-3)
     skeleton = ModelFolder.load(None).config.skeleton
-    assert max_jump(result.joints) <= JUMP_MARGIN * REAL_WALK_MAX_JUMP_M[skeleton]
+    assert max_jump(unlocked.joints) <= JUMP_MARGIN * REAL_WALK_MAX_JUMP_M[skeleton]
+    assert max_jump(result.joints) <= max_jump(unlocked.joints) + LOCK_STEP_MARGIN_M
 
 
 @pytest.mark.parametrize("strength", [1.0, 0.6])
