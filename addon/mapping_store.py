@@ -8,6 +8,7 @@ bundled presets plus the user's own preset files, which are saved in the extensi
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import re
 from pathlib import Path
@@ -72,10 +73,27 @@ def stored_map(armature: bpy.types.Armature) -> JointMap | None:
     return JointMap(preset=armature.mcm_ldm_preset or None, bones=bones)
 
 
+_detected: dict[tuple, JointMap | MappingError] = {}  # (bone names, parents, preset files) -> detect's outcome
+
+
 def detect(rig: ArmatureRig) -> JointMap:
-    """Auto-detect the mapping of a rig against the bundled and the user's presets (MappingError when it fails)."""
-    presets = list_presets() + [str(path) for path in user_preset_files()]
-    return detect_mapping(rig.bone_names, rig.rig.parents, presets=presets)
+    """Auto-detect the mapping of a rig against the bundled and the user's presets (MappingError when it fails).
+
+    The outcome is kept per (bone names, parents, user preset files and their modification times): the panel's
+    mapping box and every transfer of the same rig share one detection."""
+    user_files = user_preset_files()
+    key = (tuple(rig.bone_names), tuple(int(p) for p in rig.rig.parents),
+           tuple((str(path), path.stat().st_mtime_ns) for path in user_files))  # fmt: skip
+    if key not in _detected:
+        presets = list_presets() + [str(path) for path in user_files]
+        try:
+            _detected[key] = detect_mapping(rig.bone_names, rig.rig.parents, presets=presets)
+        except MappingError as error:
+            _detected[key] = error
+    outcome = _detected[key]
+    if isinstance(outcome, MappingError):
+        raise outcome
+    return dataclasses.replace(outcome, bones=dict(outcome.bones))  # a copy: a caller may change its bones
 
 
 def joint_map_for(obj: bpy.types.Object, rig: ArmatureRig) -> JointMap:

@@ -18,28 +18,22 @@ class MCM_LDM_UL_mapping(bpy.types.UIList):
         row.prop_search(item, "bone", data, "bones", text="", icon="BONE_DATA")
 
 
-_summaries: dict[tuple, tuple[str, str]] = {}  # (bone names, parents, user presets) -> the mapping box's lines
-
-
-def _mapping_summary(context: bpy.types.Context, obj: bpy.types.Object) -> tuple[str, str]:
-    """(preset line, unmapped line) for the mapping box; detection is cached per rig, not redone on every redraw."""
+def mapping_summary(context: bpy.types.Context, obj: bpy.types.Object) -> tuple[str, str]:
+    """(preset line, unmapped line) for the mapping box; detection is kept per rig (`mapping_store.detect`), not
+    redone on every redraw, and the transfer reuses it."""
     if obj.data.mcm_ldm_bones:
         unmapped = [row.joint for row in obj.data.mcm_ldm_bones if not row.bone]
         return f"Stored mapping ({obj.data.mcm_ldm_preset or 'edited'})", ", ".join(unmapped) or "none"
-    rig = rig_io.armature_rig(obj, context.scene)
-    key = (tuple(rig.bone_names), tuple(rig.rig.parents), tuple(mapping_store.user_preset_files()))
-    if key not in _summaries:
-        try:
-            joint_map = mapping_store.detect(rig)
-            _summaries[key] = (f"Detected: {joint_map.preset or 'by name'}", ", ".join(joint_map.unmapped) or "none")
-        except MappingError as error:
-            _summaries[key] = ("No complete mapping", "missing: " + ", ".join(error.missing))
-    return _summaries[key]
+    try:
+        joint_map = mapping_store.detect(rig_io.armature_rig(obj, context.scene))
+    except MappingError as error:
+        return "No complete mapping", "missing: " + ", ".join(error.missing)
+    return f"Detected: {joint_map.preset or 'by name'}", ", ".join(joint_map.unmapped) or "none"
 
 
 def _draw_mapping(context: bpy.types.Context, box, obj: bpy.types.Object) -> None:
     """The mapping box: detected preset, unmapped joints, the editable list and saving a preset."""
-    preset_line, unmapped_line = _mapping_summary(context, obj)
+    preset_line, unmapped_line = mapping_summary(context, obj)
     box.label(text=preset_line, icon="ARMATURE_DATA")
     box.label(text=f"Unmapped: {unmapped_line}")
     row = box.row(align=True)

@@ -81,11 +81,13 @@ def main() -> None:
     if args.steps is not None:
         settings.steps = args.steps
 
-    if args.warm_up:  # the panel's first draw warms the model off the main thread; the click comes 3 s later
-        from addon import engine
+    if args.warm_up:  # the panel's first draw warms the model off the main thread and detects the content's
+        # mapping for its mapping box; the click comes 3 s later
+        from addon import engine, panel
 
         thread = engine.warm_up_in_background(settings_request(bpy.context).model_dir,
                                               settings_request(bpy.context).options)  # fmt: skip
+        panel.mapping_summary(bpy.context, settings.content_object)
         time.sleep(3.0)
         if thread is not None:
             thread.join()

@@ -404,6 +404,12 @@ def scenario_panel(out: dict, content: str) -> None:
 
     out["presets"] = engine.preset_names()
     out["drawn_auto"] = _draw_panel(bpy.context)
+    # The mapping box's detection is the transfer's: kept once per rig, handed out as copies.
+    out["detections_after_draw"] = len(mapping_store._detected)
+    detected = mapping_store.detect(rig_io.armature_rig(walker, bpy.context.scene))
+    detected.bones.clear()
+    out["detected_again"] = len(mapping_store.detect(rig_io.armature_rig(walker, bpy.context.scene)).bones)
+    out["detections_after_transfer_lookups"] = len(mapping_store._detected)
     # Drawing the panel warms the model up off the main thread, without importing torch (no NVIDIA driver here).
     import sys
 
@@ -432,6 +438,7 @@ def scenario_panel(out: dict, content: str) -> None:
     out["rows_after_clear"] = len(walker.data.mcm_ldm_bones)
     # With the rows cleared, the transfer detects again (the user's preset is among the candidates).
     out["redetected"] = mapping_store.joint_map_for(walker, rig).preset
+    out["detections_after_save"] = len(mapping_store._detected)
     settings.style_source = "PRESET"
     settings.style_preset = "elderly"
     settings.steps = 5

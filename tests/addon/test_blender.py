@@ -153,6 +153,10 @@ def test_panel_settings_and_mapping_presets(blender_python: str, clip_paths: dic
     assert out["saved"] == ["FINISHED"] and out["preset_files"] == ["my_rig.json"]
     assert out["preset_file_joints"]["spine3"] == "Spine" and "spine1" not in out["preset_file_joints"]
     assert out["rows_after_clear"] == 0
+    assert out["detections_after_draw"] == 1 and out["detections_after_transfer_lookups"] == 1
+    # a caller changing its copy leaves the kept detection alone
+    assert out["detected_again"] == len([bone for bone in out["rows"].values() if bone]) == 21
+    assert out["redetected"] == "bandai_namco" and out["detections_after_save"] == 2  # a new preset file: detected anew
     assert out["transfer"] == ["FINISHED"] and out["assigned"] == "from_panel"
     assert out["mix"] == ["FINISHED"] and out["mix_action"] == "walk__walk+proud"
     assert out["invoke"] == ["FINISHED"] and out["invoke_action"] == "walk__walk+proud__sad"
