@@ -209,10 +209,53 @@ def _independent(a: bpy.types.Object, b: bpy.types.Object) -> bool:
     return b not in targets(a) and a not in targets(b)
 
 
+# Object types whose evaluation (modifiers, deformation) is heavy and never moves a bone unless a bone depends on it.
+GEOMETRY_TYPES = frozenset({"MESH", "CURVE", "CURVES", "SURFACE", "META", "FONT", "GPENCIL", "GREASEPENCIL", "VOLUME",
+                            "POINTCLOUD"})  # fmt: skip
+
+
+def _pose_inputs(objects: Sequence[bpy.types.Object]) -> set[bpy.types.Object]:
+    """The objects whose evaluation the poses of ``objects`` can depend on: the objects themselves, their parents,
+    the targets of their (object and bone) constraints, the objects their drivers read and, for those, the objects
+    their modifiers use; followed until nothing new is found."""
+    found: set[bpy.types.Object] = set()
+    todo = list(objects)
+    while todo:
+        obj = todo.pop()
+        if obj is None or obj in found:
+            continue
+        found.add(obj)
+        todo.append(obj.parent)
+        bones = obj.pose.bones if obj.pose else ()
+        constraints = [*obj.constraints, *(c for bone in bones for c in bone.constraints)]
+        todo += [getattr(c, name, None) for c in constraints for name in ("target", "pole_target")]
+        todo += [t for c in constraints for t in (getattr(item, "target", None) for item in getattr(c, "targets", ()))]
+        drivers = obj.animation_data.drivers if obj.animation_data else ()
+        todo += [t.id for d in drivers for v in d.driver.variables for t in v.targets
+                 if isinstance(t.id, bpy.types.Object)]  # fmt: skip
+        todo += [getattr(m, "object", None) for m in obj.modifiers]
+    return found
+
+
+def _geometry_left_out(context: bpy.types.Context, armatures: Sequence[bpy.types.Object]) -> list[bpy.types.Object]:
+    """Disable in the viewport (``hide_viewport``) the scene's geometry objects that the armatures' poses do not
+    depend on, so that each sampled frame does not evaluate their modifiers (a skinned character's mesh costs more
+    per frame than its armature); returns those objects, to be enabled again. Objects that cannot be edited (linked
+    from a library) are left as they are."""
+    needed = _pose_inputs(armatures)
+    left_out = []
+    for obj in context.scene.objects:
+        if obj.type in GEOMETRY_TYPES and obj not in needed and not obj.hide_viewport and obj.library is None:
+            obj.hide_viewport = True
+            left_out.append(obj)
+    return left_out
+
+
 def _sample_together(
     context: bpy.types.Context, requests: Sequence[tuple[bpy.types.Object, bpy.types.Action, ArmatureRig]]
 ) -> list[SampledMotion]:
-    """Sample independent armatures in one pass over the union of their actions' frames."""
+    """Sample independent armatures in one pass over the union of their actions' frames, with the geometry their
+    poses do not depend on left out of the scene's evaluation meanwhile (`_geometry_left_out`)."""
     scene = context.scene
     frames = [np.arange(start, end + 1) for start, end in (animdata.frame_range(a) for _, a, _ in requests)]
     orders = [[obj.pose.bones.find(name) for name in rig.bone_names] for obj, _, rig in requests]
@@ -220,6 +263,7 @@ def _sample_together(
     buffers = [np.empty(len(obj.pose.bones) * 16, dtype=np.float32) for obj, _, _ in requests]
     frame_before, subframe_before = scene.frame_current, scene.frame_subframe
     states = [animdata.play_only(obj, action) for obj, action, _ in requests]
+    left_out = _geometry_left_out(context, [obj for obj, _, _ in requests])
     try:
         for frame in np.unique(np.concatenate(frames)):
             scene.frame_set(int(frame))
@@ -231,6 +275,8 @@ def _sample_together(
                 # foreach_get gives Blender's column-major storage: transpose to row-major matrices.
                 out[int(frame - f[0])] = np.swapaxes(buffer.reshape(len(obj.pose.bones), 4, 4), -1, -2)[order]
     finally:
+        for obj in left_out:
+            obj.hide_viewport = False
         for (obj, _, _), state in zip(reversed(requests), reversed(states)):
             animdata.restore(obj, state)
         scene.frame_set(frame_before, subframe=subframe_before)

@@ -142,6 +142,44 @@ def scenario_shared_sampling(out: dict, content: str, style: str) -> None:
     copy.target = walker
     out["dependent"] = not rig_io._independent(walker, old)
 
+    # Geometry the poses do not depend on (a mesh skinned to the armature) is left out of each frame's evaluation
+    # and enabled again after; geometry a bone follows (an animated mesh, a constraint's target) is not.
+    def mesh_object(name: str) -> bpy.types.Object:
+        mesh = bpy.data.meshes.new(name)
+        mesh.from_pydata([(0, 0, 0), (1, 0, 0), (0, 1, 0)], [], [(0, 1, 2)])
+        obj = bpy.data.objects.new(name, mesh)
+        scene.collection.objects.link(obj)
+        return obj
+
+    skin = mesh_object("skin")
+    skin.parent = walker
+    skin.modifiers.new("armature", "ARMATURE").object = walker
+    target = mesh_object("target")
+    for frame, x in ((1, 0.0), (60, 2.0)):
+        target.location.x = x
+        target.keyframe_insert("location", index=0, frame=frame)
+    follow = walker.pose.bones[-1].constraints.new("COPY_LOCATION")
+    follow.target = target
+    out["pose_inputs"] = sorted(o.name for o in rig_io._pose_inputs([walker]))
+    request = requests[0]
+    left_out_by_sampling: list[str] = []
+    prune = rig_io._geometry_left_out
+
+    def recorded(context, armatures):
+        objects = prune(context, armatures)
+        left_out_by_sampling.extend(o.name for o in objects)
+        return objects
+
+    rig_io._geometry_left_out = lambda context, armatures: []
+    everything = rig_io.sample_action(bpy.context, *request)
+    rig_io._geometry_left_out = recorded
+    pruned = rig_io.sample_action(bpy.context, *request)
+    rig_io._geometry_left_out = prune
+    out["left_out"] = left_out_by_sampling
+    out["pruned_same"] = bool(np.array_equal(everything.positions, pruned.positions))
+    out["follows_target"] = float(np.ptp(pruned.positions[:, -1, 0]))  # the bone moved with the animated target
+    out["enabled_after"] = [not skin.hide_viewport, not target.hide_viewport]
+
 
 ROTATION_MODES = ("QUATERNION", "AXIS_ANGLE", "XYZ", "XZY", "YXZ", "YZX", "ZXY", "ZYX")
 

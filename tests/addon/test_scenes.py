@@ -93,3 +93,9 @@ def test_armatures_sampled_in_one_pass_give_what_each_gives_alone(blender_python
     assert out["same"] == [True, True]
     assert out["frame_after"] == 7
     assert out["independent"] and out["dependent"]
+    # A skinned mesh is left out of the frames' evaluation (its modifiers cost more than the armature), a mesh a
+    # bone follows is not, the motion is the same as with everything evaluated, and both are enabled again.
+    assert out["pose_inputs"] == ["target", "walk"]
+    assert out["left_out"] == ["skin"]
+    assert out["pruned_same"] and out["follows_target"] > 1.0
+    assert out["enabled_after"] == [True, True]
