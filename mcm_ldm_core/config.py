@@ -87,6 +87,9 @@ class DiffusionConfig:
     style_dropout: float = 0.25  # probability of the null (zero) style in training
 
 
+SELF_TARGETS = ("teacher", "data")  # distill.self_target
+
+
 @dataclass
 class DistillConfig:
     """Guidance distillation (Meng et al. 2023, stage 1): a student with ``guidance_input`` learns the teacher's
@@ -97,12 +100,22 @@ class DistillConfig:
     blocks ``teacher_blocks`` (in order), its content-encoder layers as copies of ``teacher_content_layers``; the
     rest of the student (timestep embedder, trajectory encoder, projections, final layer) copies the teacher where
     shapes match. The trajectory encoder stays frozen.
+
+    ``self_target``: what the self-reconstruction rows (content, style and target one clip's window) learn.
+    ``"teacher"``: the teacher's guided noise, as the paired rows. ``"data"``: the noise that made z_t, at every w,
+    as in the teacher's own training: a clip styled with its own style comes back as itself at any guidance,
+    instead of the teacher's errors on it amplified by w.
     """
 
     teacher: str = "default"
     teacher_blocks: list[int] = field(default_factory=list)
     teacher_content_layers: list[int] = field(default_factory=list)
     guidance_max: float = 6.0
+    self_target: str = "teacher"
+
+    def __post_init__(self) -> None:
+        if self.self_target not in SELF_TARGETS:
+            raise ConfigError(f"distill.self_target must be one of {', '.join(SELF_TARGETS)}, got {self.self_target!r}")
 
 
 @dataclass

@@ -10,9 +10,11 @@ The batches and the noise process are the ``ldm`` stage's (paired and self-recon
 target's latent at a uniform step); w is drawn uniformly in [0, ``distill.guidance_max``], except that a
 ``GUIDANCE_ONE_SHARE`` of the rows get w = 1 (the conditional prediction alone) and a ``GUIDANCE_ZERO_SHARE`` w = 0
 (the unconditional one). The teacher's VAE and style encoder are used frozen; the student's trajectory encoder is
-the teacher's, frozen (one trajectory embedding serves both). Validation: the same loss on fixed batches (fixed
-windows, steps, noise and w), also per w range. At the end the run folder becomes a complete model folder: the
-best student as ``ldm.safetensors`` beside copies of the teacher's VAE, style encoder and style presets.
+the teacher's, frozen (one trajectory embedding serves both). With ``distill.self_target = "data"`` the
+self-reconstruction rows learn the noise that made z_t instead (`DistillConfig`). Validation: the same loss on
+fixed batches (fixed windows, steps, noise and w), also per w range. At the end the run folder becomes a complete
+model folder: the best student as ``ldm.safetensors`` beside copies of the teacher's VAE, style encoder and style
+presets.
 """
 
 from __future__ import annotations
@@ -168,13 +170,18 @@ class DistillStage(LDMStage):
             guided = w[:, None, None] * cond + (1.0 - w[:, None, None]) * uncond  # (B, N, L)
         return {**batch, "guidance": w, "trajectory_emb": trajectory_emb, "guided": guided}
 
-    def _row_losses(self, batch: dict[str, Tensor]) -> Tensor:
+    def _row_losses(self, batch: dict[str, Tensor], paired: Tensor) -> Tensor:
+        """Each row's MSE to its target: the teacher's guided noise, or for self-reconstruction rows with
+        ``distill.self_target = "data"`` the noise that made z_t."""
         eps = self.model.predict_noise(batch["z_t"], batch["t"], batch["z_content"], batch["style"],
                                        batch["trajectory_emb"], batch["guidance"])  # fmt: skip
-        return (eps - batch["guided"]).pow(2).mean(dim=(1, 2))  # (B,)
+        target = batch["guided"]
+        if self.cfg.distill.self_target == "data":
+            target = torch.where(paired[:, None, None], target, batch["noise"])
+        return (eps - target).pow(2).mean(dim=(1, 2))  # (B,)
 
     def _losses(self, batch: dict[str, Tensor], paired: Tensor) -> tuple[Tensor, dict[str, float]]:
-        per_row = self._row_losses(batch)
+        per_row = self._row_losses(batch, paired)
         rows, w = per_row.detach(), batch["guidance"]
         masks = (("paired", paired), ("self", ~paired), ("w1", w == 1.0), ("w_high", w >= HIGH_GUIDANCE))
         return per_row.mean(), {f"{kind}_loss": float(rows[mask].mean()) for kind, mask in masks if mask.any()}

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from mcm_ldm_core.commands.cli import main
-from mcm_ldm_core.config import load_config
+from mcm_ldm_core.config import ConfigError, load_config
 from mcm_ldm_core.demo_clip import demo_walk
 from mcm_ldm_core.model_files import LDM_WEIGHTS_FILE, ModelFolder, pack_model_folder
 from mcm_ldm_core.pipeline import StyleTransferSession, guided_eps_fn
@@ -25,6 +25,7 @@ from mcm_ldm_core.networks import MCMLDM  # noqa: E402 - needs torch
 from mcm_ldm_core.training.distill import (  # noqa: E402
     GUIDANCE_ONE_SHARE,
     GUIDANCE_ZERO_SHARE,
+    DistillStage,
     initialise_student,
     sample_guidance,
 )
@@ -131,6 +132,32 @@ def test_guidance_samples_cover_the_range_and_the_anchors() -> None:
 # ---------------------------------------------------------------------------------------------------------------
 # the distill stage (tiny)
 # ---------------------------------------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("self_target", ["teacher", "data"])
+def test_self_reconstruction_rows_learn_the_chosen_target(self_target: str) -> None:
+    """``distill.self_target``: the paired rows learn the teacher's guided noise; the self-reconstruction rows the
+    same, or with ``"data"`` the noise that made z_t (a student predicting zeros loses the square of its target)."""
+    import types
+
+    class ZeroStudent:
+        def predict_noise(self, z_t, *args):
+            return torch.zeros_like(z_t)
+
+    stage = types.SimpleNamespace(model=ZeroStudent(), cfg=types.SimpleNamespace(
+        distill=dataclasses.replace(load_config("distill").distill, self_target=self_target)))
+    guided, noise = torch.full((4, 2, 3), 2.0), torch.full((4, 2, 3), 3.0)
+    batch = {"z_t": torch.zeros(4, 2, 3), "t": None, "z_content": None, "style": None, "trajectory_emb": None,
+             "guidance": None, "guided": guided, "noise": noise}  # fmt: skip
+    paired = torch.tensor([True, True, False, False])
+    losses = DistillStage._row_losses(stage, batch, paired)
+    self_loss = 9.0 if self_target == "data" else 4.0
+    torch.testing.assert_close(losses, torch.tensor([4.0, 4.0, self_loss, self_loss]))
+
+
+def test_an_unknown_self_target_is_a_config_error() -> None:
+    with pytest.raises(ConfigError, match="self_target"):
+        dataclasses.replace(load_config("distill").distill, self_target="both")
 
 
 def _distill_config(teacher: Path, tmp_path: Path) -> Path:
