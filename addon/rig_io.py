@@ -197,16 +197,10 @@ def sample_actions(
 
 
 def _independent(a: bpy.types.Object, b: bpy.types.Object) -> bool:
-    """Whether two armatures can play their actions at once without changing each other's pose: not the same, not
-    parented to each other, and no constraint of one (object or bone) targets the other."""
-    if a == b or a.parent == b or b.parent == a:
-        return False
-
-    def targets(obj: bpy.types.Object) -> set:
-        constraints = [*obj.constraints, *(c for bone in obj.pose.bones for c in bone.constraints)]
-        return {getattr(c, name, None) for c in constraints for name in ("target", "pole_target")}
-
-    return b not in targets(a) and a not in targets(b)
+    """Whether two armatures can play their actions at once without changing each other's pose: not the same, and
+    neither among the objects the other's pose depends on (`_pose_inputs`: parents, constraint targets, driver
+    inputs, followed through)."""
+    return a != b and b not in _pose_inputs([a]) and a not in _pose_inputs([b])
 
 
 # Object types whose evaluation (modifiers, deformation) is heavy and never moves a bone unless a bone depends on it.
