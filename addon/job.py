@@ -9,6 +9,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import fnmatch
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -25,7 +26,7 @@ from retarget.resample import resampled_times_s
 from retarget.canonical import rig_to_smpl22, smpl22_to_rig
 from retarget.retarget import SMPL_FPS, RetargetError
 
-from . import animdata, engine, mapping_store, rig_io
+from . import animdata, engine, mapping_store, rig_controls, rig_io
 
 RESULT_PROPERTY = "mcm_ldm_source"  # custom property marking the actions this add-on wrote (content and style)
 CONTROLS_PROPERTY = "mcm_ldm_controls"  # how the result was fitted to the rig, in words (rig_io.fit_result)
@@ -76,6 +77,7 @@ class Job:
     style_weights: list[float] | None
     written_bones: list[str]  # the bones keyed in the result: the mapped ones and those the content animates
     session: StyleTransferSession  # holds the cached conditions once `compute` has run
+    rigify: rig_controls.RigifyControls | None = None  # a generated Rigify rig: the result is keyed on its controls
 
 
 def _armature(name: str, what: str) -> bpy.types.Object:
@@ -136,8 +138,8 @@ OVERRIDING_CONSTRAINTS = {
 
 
 def _check_keyable(obj: bpy.types.Object, joint_map: JointMap) -> None:
-    """A `TransferError` when the mapped bones of the content rig follow constraints that override their rotation
-    (a generated Rigify rig's DEF- bones copy its controls): keys written on them would not show."""
+    """A `TransferError` when the mapped bones of the content rig follow constraints that override their rotation:
+    keys written on them would not show (a generated Rigify rig, whose controls are keyed instead, aside)."""
     driven = {}
     for bone in joint_map.bones.values():
         kinds = [OVERRIDING_CONSTRAINTS[c.type] for c in obj.pose.bones[bone].constraints
@@ -149,9 +151,8 @@ def _check_keyable(obj: bpy.types.Object, joint_map: JointMap) -> None:
         more = f" and {len(driven) - 4} more" if len(driven) > 4 else ""
         raise TransferError(
             f"cannot key the content rig {obj.name!r}: its mapped bones follow constraints, so keys on them would "
-            f"not show: {named}{more}. (A generated Rigify rig is animated through its controls, which this version "
-            f"cannot key.) Transfer onto a rig whose mapped bones carry their own keys, or map such bones in the "
-            f"panel's mapping box"
+            f"not show: {named}{more}. Transfer onto a rig whose mapped bones carry their own keys (or onto a "
+            f"generated Rigify rig, whose controls are keyed), or map such bones in the panel's mapping box"
         )
 
 
@@ -269,7 +270,9 @@ def read_job(context: bpy.types.Context, request: Request) -> Job:
         raise TransferError(str(error)) from None
     skeleton = session.model.config.skeleton
     content = plan_reading(context, content_obj, content_action, "content", skeleton)
-    _check_keyable(content_obj, content.joint_map)
+    rigify = rig_controls.find(content_obj, content.joint_map.bones)
+    if rigify is None:
+        _check_keyable(content_obj, content.joint_map)
     readings = [content]
     if request.style_kind in ("PRESET", "MIX"):
         if request.style_preset not in session.model.style_presets:
@@ -304,6 +307,7 @@ def read_job(context: bpy.types.Context, request: Request) -> Job:
         style_weights=weights,
         written_bones=written,
         session=session,
+        rigify=rigify,
     )
 
 
@@ -330,9 +334,15 @@ def rerun(job: Job, options: SamplingOptions) -> TransferResult:
 # Writing
 
 
-def _channels(job: Job, result: TransferResult) -> tuple[list[rig_io.BoneChannels], rig_io.ControlKeys]:
+def _fitted_pose(job: Job, result: TransferResult) -> tuple[np.ndarray, np.ndarray, rig_io.ControlKeys]:
+    """The result retargeted onto the content rig at the content's frames: local rotations (T, J, 4) and translations
+    (T, J, 3) in `ArmatureRig` order, fitted to the rig (`rig_io.fit_result`), and what that fitting keys."""
     content = job.content
     rig = job.content_rig
+    reference_translations = content.local_translations
+    if job.rigify is not None:  # its DEF- bones keep their rest offsets in FK (in IK the content's limbs may stretch)
+        roots = (rig.rig.parents < 0)[None, :, None]
+        reference_translations = np.where(roots, content.local_translations, rig.rig.rest_offsets[None])
     rotations, translations = smpl22_to_rig(
         job.session.model.config.skeleton,
         result.joints,
@@ -341,13 +351,26 @@ def _channels(job: Job, result: TransferResult) -> tuple[list[rig_io.BoneChannel
         rest_frame=job.rest_frame,
         fps=SMPL_FPS,
         out_fps=content.fps,
-        reference=(content.local_rotations, content.local_translations),
+        reference=(content.local_rotations, reference_translations),
         num_frames=len(content.frames),
     )
     obj = bpy.data.objects[rig.object_name]
     # A looping content stays a loop; re-chained feet, IK targets and poles are keyed where the result puts them.
-    rotations, translations, controls = rig_io.fit_result(obj, rig, job.content_map.bones, rotations, translations,
-                                                          content)  # fmt: skip
+    return rig_io.fit_result(obj, rig, job.content_map.bones, rotations, translations, content, ik=job.rigify is None)
+
+
+def _channels(job: Job, result: TransferResult) -> tuple[list[rig_io.BoneChannels], rig_io.ControlKeys]:
+    rig = job.content_rig
+    obj = bpy.data.objects[rig.object_name]
+    rotations, translations, controls = _fitted_pose(job, result)
+    if job.rigify is not None:  # keys on the controls that pose the mapped bones so
+        positions, world = rig.rig.forward_kinematics(rotations, translations)
+        index = {name: j for j, name in enumerate(rig.bone_names)}
+        targets = {bone: rig_controls.armature_matrices(positions[:, index[bone]], world[:, index[bone]])
+                   for bone in job.content_map.bones.values()}  # fmt: skip
+        channels = rig_controls.bake(bpy.context, obj, job.rigify, bpy.data.actions[job.content_action],
+                                     job.content.frames, targets)  # fmt: skip
+        return channels, dataclasses.replace(controls, attached=[])
     basis_rotations, basis_locations = rig_io.pose_basis(rig, rotations, translations)
     pelvis = job.content_map.bones["pelvis"]
     bones = job.written_bones + [name for name in controls.bones if name not in job.written_bones]
@@ -394,16 +417,21 @@ def write_result(job: Job, result: TransferResult) -> bpy.types.Action:
         rig_io.write_channels(action, frames, channels)
         written = {(c.rotation_path.rsplit(".", 1)[0]) for c in channels}
         locations = {rig_io.location_path(c.bone) for c in channels if c.location is not None}
+        switches = job.rigify.switches if job.rigify else []
         for fcurve in animdata.fcurves(content_action):
             path = fcurve.data_path
             rotation = path.rsplit(".", 1)[0] in written and ".rotation_" in path
-            if rotation or path in locations or path in (f'["{p}"]' for p in CONTACT_PROPERTIES):
+            if rotation or path in locations or path in switches or path in (f'["{p}"]' for p in CONTACT_PROPERTIES):
                 continue
             animdata.copy_fcurve(fcurve, action)
+        for path in switches:  # the limbs follow the keyed FK controls
+            fcurve = animdata.new_fcurve(action, path, 0, "IK/FK")
+            animdata.set_keys(fcurve, frames[:1], np.array([rig_controls.FK]), interpolation="CONSTANT")
         _write_contacts(action, job.content.frames, contacts_at_frames(job, result))
         action[RESULT_PROPERTY] = f"{content_action.name} in the style of {style_label(job.request)}"
-        if controls.summary():
-            action[CONTROLS_PROPERTY] = controls.summary()
+        summary = "; ".join(filter(None, (controls.summary(), job.rigify.summary() if job.rigify else "")))
+        if summary:
+            action[CONTROLS_PROPERTY] = summary
         if content_action.use_frame_range:  # the content's manual range (copied channels may key beyond it)
             action.use_frame_range = True
             action.frame_start, action.frame_end = content_action.frame_start, content_action.frame_end

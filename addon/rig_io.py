@@ -231,7 +231,7 @@ def _pose_inputs(objects: Sequence[bpy.types.Object]) -> set[bpy.types.Object]:
     return found
 
 
-def _geometry_left_out(context: bpy.types.Context, armatures: Sequence[bpy.types.Object]) -> list[bpy.types.Object]:
+def geometry_left_out(context: bpy.types.Context, armatures: Sequence[bpy.types.Object]) -> list[bpy.types.Object]:
     """Disable in the viewport (``hide_viewport``) the scene's geometry objects that the armatures' poses do not
     depend on, so that each sampled frame does not evaluate their modifiers (a skinned character's mesh costs more
     per frame than its armature); returns those objects, to be enabled again. Objects that cannot be edited (linked
@@ -249,7 +249,7 @@ def _sample_together(
     context: bpy.types.Context, requests: Sequence[tuple[bpy.types.Object, bpy.types.Action, ArmatureRig]]
 ) -> list[SampledMotion]:
     """Sample independent armatures in one pass over the union of their actions' frames, with the geometry their
-    poses do not depend on left out of the scene's evaluation meanwhile (`_geometry_left_out`)."""
+    poses do not depend on left out of the scene's evaluation meanwhile (`geometry_left_out`)."""
     scene = context.scene
     frames = [np.arange(start, end + 1) for start, end in (animdata.frame_range(a) for _, a, _ in requests)]
     orders = [[obj.pose.bones.find(name) for name in rig.bone_names] for obj, _, rig in requests]
@@ -257,7 +257,7 @@ def _sample_together(
     buffers = [np.empty(len(obj.pose.bones) * 16, dtype=np.float32) for obj, _, _ in requests]
     frame_before, subframe_before = scene.frame_current, scene.frame_subframe
     states = [animdata.play_only(obj, action) for obj, action, _ in requests]
-    left_out = _geometry_left_out(context, [obj for obj, _, _ in requests])
+    left_out = geometry_left_out(context, [obj for obj, _, _ in requests])
     try:
         for frame in np.unique(np.concatenate(frames)):
             scene.frame_set(int(frame))
@@ -329,7 +329,7 @@ def _local_from_world(positions: np.ndarray, world: np.ndarray, parents: np.ndar
     return quaternion.qmul(inverse, world), quaternion.qrot(inverse, positions - parent_positions)
 
 
-def _rotation_values(pose_bone: bpy.types.PoseBone, rotations: np.ndarray) -> tuple[str, np.ndarray]:
+def rotation_values(pose_bone: bpy.types.PoseBone, rotations: np.ndarray) -> tuple[str, np.ndarray]:
     """Key values (T, 3 or 4) for ``rotations (T, 4)`` in the bone's rotation mode, continuous over time."""
     mode = pose_bone.rotation_mode
     path = f'pose.bones["{bpy.utils.escape_identifier(pose_bone.name)}"]'
@@ -362,7 +362,7 @@ def bone_channels(
     channels = []
     for name in bones:
         j = index[name]
-        path, values = _rotation_values(obj.pose.bones[name], basis_rotations[:, j])
+        path, values = rotation_values(obj.pose.bones[name], basis_rotations[:, j])
         location = basis_locations[:, j] if name in location_bones else None
         channels.append(BoneChannels(name, path, values, location))
     return channels
@@ -559,13 +559,15 @@ def fit_result(
     rotations: np.ndarray,
     translations: np.ndarray,
     content: SampledMotion,
+    ik: bool = True,
 ) -> tuple[np.ndarray, np.ndarray, ControlKeys]:
     """The retargeted local ``rotations`` / ``translations`` (T, J, ...) of ``obj``'s rig (`ArmatureRig` order),
     fitted to the rig: a loop when the evaluated ``content`` (same frames) loops (`close_loop`), and the IK
     controls placed so that the constraints agree with the written FK pose: each IK target bone at the end of its
     chain as the rotations pose it, each pole bone where it was in the content relative to its chain
     (`_chain_frame`). Mapped bones (``bones``: SMPL joint -> bone) are not moved, unless re-chained
-    (`retarget_rig`) and an IK target. Also which bones need location keys, and why."""
+    (`retarget_rig`) and an IK target; ``ik=False`` leaves the IK constraints out (a rig keyed through its FK
+    controls, `rig_controls`). Also which bones need location keys, and why."""
     index = {name: j for j, name in enumerate(rig.bone_names)}
     model = rig.rig
     mapped = set(bones.values())
@@ -575,7 +577,7 @@ def fit_result(
     if content_loops(rig, content, pelvis):
         rotations, translations, loop_closed = close_loop(content, rotations, translations, pelvis)
     content_positions, content_world = model.forward_kinematics(content.local_rotations, content.local_translations)
-    controls, skipped = ik_controls(obj)
+    controls, skipped = ik_controls(obj) if ik else ([], [])
     targets, poles = [], []
     for control in controls:
         owner, root = index[control.owner], index[control.chain[-1]]

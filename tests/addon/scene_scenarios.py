@@ -3,8 +3,8 @@
     python tests/addon/scene_scenarios.py SCENARIO OUT.json [ARGS...]
 
 An action played through the NLA only, object scale and rotation not applied, a linked and a library-override
-armature, a second transfer while one runs, mapped bones that follow constraints. Each either works or is refused
-with one line, the scene unchanged.
+armature, a second transfer while one runs, mapped bones that follow constraints, a generated Rigify rig. Each either
+works or is refused with one line, the scene unchanged.
 """
 
 from __future__ import annotations
@@ -163,18 +163,18 @@ def scenario_shared_sampling(out: dict, content: str, style: str) -> None:
     out["pose_inputs"] = sorted(o.name for o in rig_io._pose_inputs([walker]))
     request = requests[0]
     left_out_by_sampling: list[str] = []
-    prune = rig_io._geometry_left_out
+    prune = rig_io.geometry_left_out
 
     def recorded(context, armatures):
         objects = prune(context, armatures)
         left_out_by_sampling.extend(o.name for o in objects)
         return objects
 
-    rig_io._geometry_left_out = lambda context, armatures: []
+    rig_io.geometry_left_out = lambda context, armatures: []
     everything = rig_io.sample_action(bpy.context, *request)
-    rig_io._geometry_left_out = recorded
+    rig_io.geometry_left_out = recorded
     pruned = rig_io.sample_action(bpy.context, *request)
-    rig_io._geometry_left_out = prune
+    rig_io.geometry_left_out = prune
     out["left_out"] = left_out_by_sampling
     out["pruned_same"] = bool(np.array_equal(everything.positions, pruned.positions))
     out["follows_target"] = float(np.ptp(pruned.positions[:, -1, 0]))  # the bone moved with the animated target
@@ -234,6 +234,75 @@ def scenario_rotation_modes(out: dict, content: str) -> None:
                      "modes": sorted({b.rotation_mode for b in walker.pose.bones}),
                      "content_joints": _smpl22(bpy, walker, action),
                      "result_joints": _smpl22(bpy, walker, result) if result else None}  # fmt: skip
+
+
+RIGIFY_FRAMES = 60  # the content action on the generated Rigify rig (3 s at 20 fps)
+
+
+def scenario_rigify(out: dict, walk_bvh: str) -> None:
+    """A generated Rigify rig (Blender's own add-on, metarig -> rig): a real walk's SMPL-22 joints written onto it as a
+    "result" are keyed on its controls, the limbs switched from IK to FK, and read back from its DEF- bones; the
+    transfer operator takes the rig. The content: FK controls, the hips and the legs' IK/FK switch keyed."""
+    import dataclasses
+    import time
+
+    import bpy
+    import numpy as np
+
+    from scenarios import _import_bvh, _register_repo_addon
+
+    _register_repo_addon()
+    from addon import animdata, rig_controls
+    from addon import job as transfer_job
+    from mcm_ldm_core.pipeline import TransferResult
+
+    scene = bpy.context.scene
+    walker = _import_bvh(walk_bvh, "walk", scale=0.01, scene_fps=20)  # 20 fps: what the rig's writing and reading lose
+    walk = transfer_job.smpl22_joints(bpy.context, walker, bpy.data.actions["walk"], "content", "canonical")[3]
+    walk = walk[:RIGIFY_FRAMES]
+    bpy.ops.preferences.addon_enable(module="rigify")
+    bpy.ops.object.armature_human_metarig_add()
+    metarig = bpy.context.object
+    bpy.ops.pose.rigify_generate()
+    rig = bpy.context.object
+    bpy.ops.object.mode_set(mode="OBJECT")
+    metarig.hide_viewport = True
+    content = bpy.data.actions.new("rig_sway")
+    animdata.assign(rig, content)
+    swaying = {"spine_fk.001": (1, 0, 0), "chest": (0, 0, 1), "hips": (0, 1, 0), "upper_arm_fk.L": (0, 0, 1),
+               "forearm_fk.R": (1, 0, 0), "neck": (1, 0, 0)}  # fmt: skip
+    for frame in range(1, RIGIFY_FRAMES + 1):
+        for k, (name, axis) in enumerate(swaying.items()):
+            pose_bone = rig.pose.bones[name]
+            pose_bone.rotation_mode = "AXIS_ANGLE"
+            pose_bone.rotation_axis_angle = (0.3 * np.sin(0.2 * frame + k), *axis)
+            pose_bone.keyframe_insert("rotation_axis_angle", frame=frame)
+    rig.pose.bones["thigh_parent.L"][rig_controls.IK_FK_PROPERTY] = 0.0  # keyed in IK: the result switches to FK
+    rig.pose.bones["thigh_parent.L"].keyframe_insert(f'["{rig_controls.IK_FK_PROPERTY}"]', frame=1)
+
+    job = transfer_job.read_job(bpy.context, transfer_job.Request(content_object=rig.name, content_action=content.name,
+                                                                  style_kind="PRESET", style_preset="elderly"))
+    job = dataclasses.replace(job, output_name="rigify_walk")
+    out["controls"] = sorted(job.rigify.rotated) if job.rigify else None
+    out["torso"] = job.rigify.torso if job.rigify else None
+    started = time.perf_counter()
+    result = TransferResult(features=np.zeros((0, 263)), joints=walk, contacts=np.zeros((len(walk), 4), dtype=bool))
+    action = transfer_job.write_result(job, result)
+    out["write_s"] = time.perf_counter() - started
+    back = transfer_job.smpl22_joints(bpy.context, rig, action, "result", "canonical")[3]
+    out["joint_error_m"] = float(np.linalg.norm(back - walk, axis=-1).max())
+    out["per_joint_mm"] = np.round(1000 * np.linalg.norm(back - walk, axis=-1).max(axis=0), 1).tolist()
+    curves = animdata.fcurves(action)
+    out["keyed_bones"] = sorted({fc.data_path.split('"')[1] for fc in curves if fc.data_path.startswith("pose.bones[")
+                                 and "[\"" not in fc.data_path.split("]", 1)[1]})  # fmt: skip
+    out["switches"] = {fc.data_path: [k.co[1] for k in fc.keyframe_points] for fc in curves
+                       if fc.data_path.endswith(f'["{rig_controls.IK_FK_PROPERTY}"]')}  # fmt: skip
+    out["controls_line"] = action.get(transfer_job.CONTROLS_PROPERTY)
+    out["bake_left"] = [o.name for o in bpy.data.objects if o.name.startswith(rig_controls.BAKE_NAME)] + [
+        c.name for b in rig.pose.bones for c in b.constraints if c.name == rig_controls.BAKE_NAME]
+    out["frame_after"] = scene.frame_current
+    out["transfer"] = _attempt(bpy, content_object=rig.name, content_action=content.name, style_preset="proud",
+                               steps=5)  # fmt: skip
 
 
 if __name__ == "__main__":

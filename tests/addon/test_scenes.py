@@ -49,11 +49,41 @@ def test_linked_armatures_are_refused_and_overrides_written(scenes: dict) -> Non
 
 
 def test_mapped_bones_that_follow_constraints_are_refused(scenes: dict) -> None:
-    """A generated Rigify rig's DEF- bones copy its controls: keys on them would not show, so it is refused with the
-    bone and its constraint named; muted, the constraint is no obstacle."""
+    """Mapped bones that copy other bones (not a generated Rigify rig's): keys on them would not show, so the rig is
+    refused with the bone and its constraint named; muted, the constraint is no obstacle."""
     _refused(scenes["driven"], "follow constraints")
     assert "(Copy Rotation)" in scenes["driven"]["message"], scenes["driven"]["message"]
     assert scenes["driven_muted"]["result"] == ["FINISHED"], scenes["driven_muted"]
+
+
+@pytest.fixture(scope="module")
+def rigify(blender_python: str, clip_paths: dict[str, Path], tmp_path_factory: pytest.TempPathFactory) -> dict:
+    return run_scenario(blender_python, "rigify", clip_paths["walk"], tmp_path=tmp_path_factory.mktemp("rigify"),
+                        script=HERE / "scene_scenarios.py")  # fmt: skip
+
+
+RIGIFY_CONTROLS = {"torso", "spine_fk", "spine_fk.001", "spine_fk.002", "spine_fk.003", "neck", "head",
+                   *(f"{bone}.{side}" for side in "LR" for bone in (
+                       "shoulder", "upper_arm_fk", "forearm_fk", "hand_fk", "thigh_fk", "shin_fk", "foot_fk",
+                       "toe_fk"))}  # fmt: skip
+
+
+def test_a_generated_rigify_rig_is_keyed_on_its_fk_controls(rigify: dict) -> None:
+    """A real walk written onto a generated Rigify rig reads back from its DEF- bones within 1 cm at every joint and
+    frame; the keys are on its FK controls and torso (none on DEF-, ORG- or MCH- bones; the spine's twist on its two
+    middle tweaks), the content's other keys (hips, chest) are kept, every limb is switched to FK (the content's IK
+    key replaced), nothing of the bake is left, and the report says so."""
+    assert rigify["joint_error_m"] < 0.01, rigify["per_joint_mm"]
+    assert set(rigify["controls"]) | {rigify["torso"]} == RIGIFY_CONTROLS
+    keyed = set(rigify["keyed_bones"])  # and the content's hips and chest, and the spine's twist on its tweaks
+    expected = RIGIFY_CONTROLS | {"hips", "chest", "tweak_spine.001", "tweak_spine.002"}
+    assert keyed == expected, keyed ^ expected
+    assert sorted(path.split('"')[1] for path in rigify["switches"]) == [
+        "thigh_parent.L", "thigh_parent.R", "upper_arm_parent.L", "upper_arm_parent.R"]
+    assert all(values == [1.0] for values in rigify["switches"].values()), rigify["switches"]
+    assert "limbs switched to FK" in rigify["controls_line"], rigify["controls_line"]
+    assert rigify["bake_left"] == [] and rigify["frame_after"] == 1
+    assert rigify["transfer"]["result"] == ["FINISHED"], rigify["transfer"]
 
 
 def test_a_second_transfer_while_one_runs_is_refused(scenes: dict) -> None:
