@@ -58,6 +58,9 @@ TRANSFER_RUNNING = threading.Event()
 ALREADY_RUNNING = "a style transfer is already running: wait for it to finish, or press Esc to cancel it"
 
 ARGUMENTS = ("content_object", "content_action", "style_object", "style_action", "style_preset", "output_name")
+# How often the running transfer's modal handler looks at the worker: the result is written at most this long after
+# the worker ends (the whole transfer of a 10 s clip takes about 0.4 s; a 0.1 s poll added up to a quarter of it).
+POLL_S = 0.02
 SAMPLING_ARGUMENTS = ("guidance", "steps", "strength", "seed", "trajectory", "foot_lock")  # SamplingOptions fields
 
 
@@ -159,7 +162,7 @@ class MCM_LDM_OT_transfer_style(bpy.types.Operator):
         self._thread = threading.Thread(target=self._work, daemon=True)
         TRANSFER_RUNNING.set()
         self._thread.start()
-        self._timer = context.window_manager.event_timer_add(0.1, window=context.window)
+        self._timer = context.window_manager.event_timer_add(POLL_S, window=context.window)
         context.window_manager.progress_begin(0, 1)
         context.window_manager.modal_handler_add(self)
         context.scene.mcm_ldm.status = "transferring…"
@@ -184,11 +187,12 @@ class MCM_LDM_OT_transfer_style(bpy.types.Operator):
         if event.type != "TIMER":
             return {"PASS_THROUGH"}  # the UI stays responsive while the worker runs
         step, total = self._done
-        settings.progress = step / max(total, 1)
-        context.window_manager.progress_update(settings.progress)
-        context.workspace.status_text_set(f"Style transfer: step {step}/{total} (Esc to cancel)")
-        for area in context.screen.areas:
-            area.tag_redraw()
+        if step / max(total, 1) != settings.progress:  # redraw when the progress moves, not at every poll
+            settings.progress = step / max(total, 1)
+            context.window_manager.progress_update(settings.progress)
+            context.workspace.status_text_set(f"Style transfer: step {step}/{total} (Esc to cancel)")
+            for area in context.screen.areas:
+                area.tag_redraw()
         if self._thread.is_alive():
             return {"RUNNING_MODAL"}
         self._end(context)

@@ -20,7 +20,7 @@ from mathutils import Euler, Quaternion
 from retarget import quaternion, smpl22
 from retarget.retarget import Z_UP_TO_Y_UP, Rig
 
-from . import animdata
+from . import animdata, fcurve_pose
 
 
 @dataclass
@@ -249,25 +249,26 @@ def _sample_together(
     context: bpy.types.Context, requests: Sequence[tuple[bpy.types.Object, bpy.types.Action, ArmatureRig]]
 ) -> list[SampledMotion]:
     """Sample independent armatures in one pass over the union of their actions' frames, with the geometry their
-    poses do not depend on left out of the scene's evaluation meanwhile (`geometry_left_out`)."""
+    poses do not depend on left out of the scene's evaluation meanwhile (`geometry_left_out`). A plain rig's pose
+    is computed from its F-curves instead (`fcurve_pose`), once three of its frames agree with the scene's."""
     scene = context.scene
     frames = [np.arange(start, end + 1) for start, end in (animdata.frame_range(a) for _, a, _ in requests)]
-    orders = [[obj.pose.bones.find(name) for name in rig.bone_names] for obj, _, rig in requests]
-    matrices = [np.empty((len(f), len(order), 4, 4), dtype=np.float64) for f, order in zip(frames, orders)]
-    buffers = [np.empty(len(obj.pose.bones) * 16, dtype=np.float32) for obj, _, _ in requests]
     frame_before, subframe_before = scene.frame_current, scene.frame_subframe
     states = [animdata.play_only(obj, action) for obj, action, _ in requests]
     left_out = geometry_left_out(context, [obj for obj, _, _ in requests])
     try:
-        for frame in np.unique(np.concatenate(frames)):
-            scene.frame_set(int(frame))
-            depsgraph = context.evaluated_depsgraph_get()
-            for (obj, _, _), f, order, out, buffer in zip(requests, frames, orders, matrices, buffers):
-                if not f[0] <= frame <= f[-1]:
-                    continue
-                obj.evaluated_get(depsgraph).pose.bones.foreach_get("matrix", buffer)
-                # foreach_get gives Blender's column-major storage: transpose to row-major matrices.
-                out[int(frame - f[0])] = np.swapaxes(buffer.reshape(len(obj.pose.bones), 4, 4), -1, -2)[order]
+        matrices = [fcurve_pose.pose_matrices(obj, action, f, rig.bone_names)
+                    for (obj, action, rig), f in zip(requests, frames)]  # fmt: skip
+        checked = [f if m is None else fcurve_pose.check_frames(f) for m, f in zip(matrices, frames)]
+        evaluated = _scene_poses(context, requests, checked)
+        for k, (f, m) in enumerate(zip(frames, matrices)):
+            if m is None:
+                matrices[k] = evaluated[k]
+            elif not fcurve_pose.agrees(m[np.searchsorted(f, checked[k])], evaluated[k]):
+                matrices[k] = None
+        again = [k for k, m in enumerate(matrices) if m is None]
+        for k, m in zip(again, _scene_poses(context, [requests[k] for k in again], [frames[k] for k in again])):
+            matrices[k] = m
     finally:
         for obj in left_out:
             obj.hide_viewport = False
@@ -285,6 +286,30 @@ def _sample_together(
             local_translations=local_translations,
         ))  # fmt: skip
     return motions
+
+
+def _scene_poses(
+    context: bpy.types.Context,
+    requests: Sequence[tuple[bpy.types.Object, bpy.types.Action, ArmatureRig]],
+    frames: Sequence[np.ndarray],
+) -> list[np.ndarray]:
+    """The pose matrices ``(T_k, J_k, 4, 4)`` (armature space, the rig's bones) of each armature, as it plays, at
+    its ``frames (T_k,)`` (sorted whole frames), from one scene evaluation per frame of their union."""
+    scene = context.scene
+    orders = [[obj.pose.bones.find(name) for name in rig.bone_names] for obj, _, rig in requests]
+    matrices = [np.empty((len(f), len(order), 4, 4), dtype=np.float64) for f, order in zip(frames, orders)]
+    buffers = [np.empty(len(obj.pose.bones) * 16, dtype=np.float32) for obj, _, _ in requests]
+    for frame in np.unique(np.concatenate([np.zeros(0, dtype=int), *frames])):
+        scene.frame_set(int(frame))
+        depsgraph = context.evaluated_depsgraph_get()
+        for (obj, _, _), f, order, out, buffer in zip(requests, frames, orders, matrices, buffers):
+            at = int(np.searchsorted(f, frame))
+            if at == len(f) or f[at] != frame:
+                continue
+            obj.evaluated_get(depsgraph).pose.bones.foreach_get("matrix", buffer)
+            # foreach_get gives Blender's column-major storage: transpose to row-major matrices.
+            out[at] = np.swapaxes(buffer.reshape(len(obj.pose.bones), 4, 4), -1, -2)[order]
+    return matrices
 
 
 # ----------------------------------------------------------------------------------------------------------------
@@ -337,15 +362,15 @@ def rotation_values(pose_bone: bpy.types.PoseBone, rotations: np.ndarray) -> tup
         return f"{path}.rotation_quaternion", rotations
     if mode == "AXIS_ANGLE":
         values = []
-        for q in rotations:
+        for q in rotations.tolist():  # lists of floats: mathutils reads them faster than numpy rows
             axis, angle = Quaternion(q).to_axis_angle()
             values.append((angle, *axis))
         return f"{path}.rotation_axis_angle", np.array(values)
     previous = Euler(pose_bone.rotation_euler, mode)
     values = []
-    for q in rotations:
+    for q in rotations.tolist():
         previous = Quaternion(q).to_euler(mode, previous)  # the closest equivalent to the previous frame
-        values.append(tuple(previous))
+        values.append(previous[:])
     return f"{path}.rotation_euler", np.array(values)
 
 

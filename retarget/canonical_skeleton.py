@@ -17,6 +17,8 @@ there, small deviations are the rig's joint-placement conventions (where its toe
 
 from __future__ import annotations
 
+import dataclasses
+import hashlib
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -219,10 +221,37 @@ def rig_reference(
     """The reference pose from the rig's rest, or from one frame's world ``positions`` (J, 3) and ``rotations``
     (J, 4) (rig units and frame; rotations may be None), limbs turned onto the canonical T-pose where they
     deviate by more than `LIMB_CORRECTION_MIN_DEGREES`, other segments where they deviate by more than
-    `GROSS_CORRECTION_MIN_DEGREES` (root outwards, each turning its rig subtree)."""
+    `GROSS_CORRECTION_MIN_DEGREES` (root outwards, each turning its rig subtree). The rest's reference is computed
+    once per rig and mapping (`_rest_reference`): reading a motion and writing the result back use the same one."""
     if positions is None:
+        return _rest_reference(rig, indices, correct)
+    return _reference(rig, indices, positions, rotations, correct)
+
+
+_REST_REFERENCES: dict[bytes, RigReference] = {}  # rig and mapping digest -> its rest's reference (read-only arrays)
+REST_REFERENCES_KEPT = 32
+
+
+def _rest_reference(rig: Rig, indices: np.ndarray, correct: bool) -> RigReference:
+    """`rig_reference` of the rig's rest, kept per (rest pose, axes, units, mapped joints, ``correct``)."""
+    digest = hashlib.sha256(repr((rig.num_joints, correct, float(rig.units_to_m))).encode())
+    for array in (rig.parents, rig.rest_offsets, rig.rest_rotations, rig.rig_to_yup, indices):
+        digest.update(np.ascontiguousarray(array, dtype=np.float64).tobytes())
+    key = digest.digest()
+    if key not in _REST_REFERENCES:
         positions, rotations = rig.forward_kinematics(rig.rest_rotations[None], rig.rest_offsets[None])
-        positions, rotations = positions[0], rotations[0]
+        reference = _reference(rig, indices, positions[0], rotations[0], correct)
+        for array in (reference.positions_m, reference.world, reference.joints):
+            array.setflags(write=False)
+        if len(_REST_REFERENCES) >= REST_REFERENCES_KEPT:
+            _REST_REFERENCES.pop(next(iter(_REST_REFERENCES)))
+        _REST_REFERENCES[key] = reference
+    return dataclasses.replace(_REST_REFERENCES[key], corrections=dict(_REST_REFERENCES[key].corrections))
+
+
+def _reference(
+    rig: Rig, indices: np.ndarray, positions: np.ndarray, rotations: np.ndarray | None, correct: bool
+) -> RigReference:
     positions_m = rig.to_yup_m(np.asarray(positions, dtype=np.float64))
     if rotations is None:
         world = quaternion.identity((rig.num_joints,))

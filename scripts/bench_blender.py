@@ -108,7 +108,8 @@ def main() -> None:
     live.remember(scene.name, job, job.output_name)
     live_s = min(live.apply(scene.name, g, settings.strength) for g in (3.0, 3.5, 4.0))
 
-    backend = f"{type(job.session.backend).__name__} {job.session.backend.precision}"
+    runtime = job.session.backend
+    backend = f"{type(runtime).__name__} {runtime.precision}, {getattr(runtime, 'threads', '?')} inference threads"
     print(f"Blender {bpy.app.version_string}, {backend}, {os.cpu_count()} CPUs, {args.frames} frames at {fps:g} fps "
           f"({args.frames / fps:.1f} s), {request.options.steps} steps, guidance {request.options.guidance}, "
           f"strength {request.options.strength}")  # fmt: skip

@@ -181,6 +181,141 @@ def scenario_shared_sampling(out: dict, content: str, style: str) -> None:
     out["enabled_after"] = [not skin.hide_viewport, not target.hide_viewport]
 
 
+def _rotation_path(mode: str) -> str:
+    """The pose bone property a rotation mode keys."""
+    return {"QUATERNION": "rotation_quaternion", "AXIS_ANGLE": "rotation_axis_angle"}.get(mode, "rotation_euler")
+
+
+def _chain_armature(bpy, name: str, modes: tuple[str, ...]):
+    """An armature of one chain of bones with rolls and bends (every other bone connected), each in one of ``modes``."""
+    import math
+
+    from mathutils import Vector
+
+    obj = bpy.data.objects.new(name, bpy.data.armatures.new(name))
+    bpy.context.scene.collection.objects.link(obj)
+    bpy.context.view_layer.objects.active = obj
+    bpy.ops.object.mode_set(mode="EDIT")
+    parent = None
+    for k in range(len(modes)):
+        bone = obj.data.edit_bones.new(f"bone{k}")
+        bone.head = parent.tail if parent is not None else (0.1, -0.2, 1.0)
+        bone.tail = bone.head + Vector((0.05 * math.sin(k), 0.04 * (k % 3 - 1), 0.2))
+        bone.roll = 0.4 * k - 1.0
+        bone.parent = parent
+        bone.use_connect = parent is not None and k % 2 == 0
+        parent = bone
+    bpy.ops.object.mode_set(mode="OBJECT")
+    for bone, mode in zip(obj.pose.bones, modes):
+        bone.rotation_mode = mode
+    return obj
+
+
+def scenario_fcurve_pose(out: dict, content: str) -> None:
+    """Poses computed from F-curves (`fcurve_pose`) against the scene's own evaluation (`rig_io._scene_poses`): a
+    real BVH walk keyed on every frame, and a chain in every rotation mode with sparse Bezier keys, location keys on
+    connected bones, scale, a muted curve, a curve with a modifier, unkeyed components and a posed unkeyed bone; the
+    rigs it does not stand for (constraints, drivers, other inheritance) are left to the scene; a scene whose time
+    is remapped fails the check and is sampled frame by frame."""
+    import bpy
+    import numpy as np
+
+    from scenarios import _import_bvh, _register_repo_addon
+
+    _register_repo_addon()
+    from addon import animdata, fcurve_pose, rig_io
+
+    scene = bpy.context.scene
+
+    def compare(obj, action, frames) -> float | None:
+        rig = rig_io.armature_rig(obj, scene)
+        state = animdata.play_only(obj, action)
+        try:
+            computed = fcurve_pose.pose_matrices(obj, action, frames, rig.bone_names)
+            evaluated = rig_io._scene_poses(bpy.context, [(obj, action, rig)], [frames])[0]
+        finally:
+            animdata.restore(obj, state)
+        return None if computed is None else float(np.abs(computed - evaluated).max())
+
+    walker = _import_bvh(content, "walk", scale=0.01)
+    start = int(bpy.data.actions["walk"].frame_range[0])
+    out["walk_error"] = compare(walker, bpy.data.actions["walk"], np.arange(start, start + 90))
+
+    chain = _chain_armature(bpy, "chain", (*ROTATION_MODES, "XYZ", "QUATERNION"))
+    action = bpy.data.actions.new("chain_keys")
+    animdata.assign(chain, action)
+    rng = np.random.default_rng(7)
+    for frame in (1, 4, 9, 15, 22, 30):  # sparse keys: Bezier in between, evaluated frame by frame
+        for k, bone in enumerate(chain.pose.bones):
+            path = _rotation_path(bone.rotation_mode)
+            setattr(bone, path, rng.normal(size=len(getattr(bone, path))) * (0.6 if path == "rotation_euler" else 1))
+            bone.keyframe_insert(path, frame=frame)
+            bone.location = rng.normal(size=3) * 0.05
+            bone.keyframe_insert("location", frame=frame)  # ignored on the connected bones, as Blender does
+            if k in (3, 8):
+                bone.scale = 1.0 + 0.3 * rng.random(3)
+                bone.keyframe_insert("scale", frame=frame)
+    curves = animdata.fcurves(action)
+    next(fc for fc in curves if fc.data_path == 'pose.bones["bone5"].location').mute = True
+    next(fc for fc in curves if fc.data_path == 'pose.bones["bone6"].location').modifiers.new("NOISE")
+    _remove_fcurve(action, next(fc for fc in curves  # one component of bone7's location unkeyed
+                                if fc.data_path == 'pose.bones["bone7"].location' and fc.array_index == 1))
+    chain.pose.bones["bone5"].location = (0.0, 0.03, -0.02)  # the muted curve's bone keeps its own pose
+    chain.pose.bones["bone7"].location = (0.0, 0.07, 0.0)
+    for fc in [fc for fc in animdata.fcurves(action) if fc.data_path.startswith('pose.bones["bone9"]')]:
+        _remove_fcurve(action, fc)
+    chain.pose.bones["bone9"].rotation_quaternion = (0.9, 0.1, -0.3, 0.2)  # unkeyed, posed
+    out["chain_error"] = compare(chain, action, np.arange(1, 31))
+
+    every_frame = bpy.data.actions.new("chain_every_frame")  # keyed on every frame: the keys' own values
+    animdata.assign(chain, every_frame)
+    for frame in range(1, 21):
+        for bone in chain.pose.bones:
+            path = _rotation_path(bone.rotation_mode)
+            setattr(bone, path, rng.normal(size=len(getattr(bone, path))))
+            bone.keyframe_insert(path, frame=frame)
+    out["every_frame_error"] = compare(chain, every_frame, np.arange(1, 21))
+
+    not_plain = {}
+    bone = chain.pose.bones["bone4"]
+    constraint = bone.constraints.new("COPY_ROTATION")
+    not_plain["constraint"] = compare(chain, every_frame, np.arange(1, 5))
+    bone.constraints.remove(constraint)
+    driver = bone.driver_add("scale", 0)
+    driver.driver.expression = "1.5"
+    not_plain["driver"] = compare(chain, every_frame, np.arange(1, 5))
+    bone.driver_remove("scale", 0)
+    bone.bone.use_inherit_rotation = False
+    not_plain["inherit_rotation"] = compare(chain, every_frame, np.arange(1, 5))
+    bone.bone.use_inherit_rotation = True
+    out["not_plain"] = not_plain
+    out["plain_again"] = compare(chain, every_frame, np.arange(1, 5)) is not None
+
+    # Time remapped (frame_map_new != frame_map_old): the scene plays the action at other times than its frames; the
+    # three checked frames disagree and the motion is sampled from the scene.
+    rig = rig_io.armature_rig(walker, scene)
+    scene.render.frame_map_old, scene.render.frame_map_new = 100, 50
+    frames = np.arange(start, start + 40)
+    state = animdata.play_only(walker, bpy.data.actions["walk"])
+    evaluated = rig_io._scene_poses(bpy.context, [(walker, bpy.data.actions["walk"], rig)], [frames])[0]
+    animdata.restore(walker, state)
+    walk_copy = bpy.data.actions["walk"]
+    walk_copy.use_frame_range = True
+    walk_copy.frame_start, walk_copy.frame_end = start, start + 39
+    sampled = rig_io.sample_action(bpy.context, walker, walk_copy, rig)
+    out["remapped_error"] = float(np.abs(sampled.positions - evaluated[..., :3, 3]).max())
+    scene.render.frame_map_old, scene.render.frame_map_new = 100, 100
+
+
+def _remove_fcurve(action, fcurve) -> None:
+    from addon import animdata
+
+    if animdata.SLOTTED:
+        animdata._channelbag(action, ensure=False).fcurves.remove(fcurve)
+    else:
+        action.fcurves.remove(fcurve)
+
+
 ROTATION_MODES = ("QUATERNION", "AXIS_ANGLE", "XYZ", "XZY", "YXZ", "YZX", "ZXY", "ZYX")
 
 
@@ -198,7 +333,7 @@ def _rekeyed(bpy, obj, action, mode: str, frames: range, source_mode: str):
         poses.append({b.name: b.matrix_basis.copy() for b in obj.pose.bones})
     rekeyed = bpy.data.actions.new(f"walk_{mode.lower()}")
     animdata.assign(obj, rekeyed)
-    path = {"QUATERNION": "rotation_quaternion", "AXIS_ANGLE": "rotation_axis_angle"}.get(mode, "rotation_euler")
+    path = _rotation_path(mode)
     for bone in obj.pose.bones:
         bone.rotation_mode = mode
     for frame, pose in zip(frames, poses):

@@ -129,3 +129,19 @@ def test_armatures_sampled_in_one_pass_give_what_each_gives_alone(blender_python
     assert out["left_out"] == ["skin"]
     assert out["pruned_same"] and out["follows_target"] > 1.0
     assert out["enabled_after"] == [True, True]
+
+
+def test_poses_computed_from_fcurves_match_the_scenes_evaluation(blender_python: str, clip_paths: dict[str, Path],
+                                                                 tmp_path: Path) -> None:  # fmt: skip
+    """A plain rig's pose comes from its F-curves (no frame-by-frame scene evaluation) and equals Blender's own to
+    float32 precision: a real walk, and a chain in every rotation mode with sparse Bezier keys, connected bones'
+    ignored locations, scale, a muted curve, a modifier, unkeyed components and a posed unkeyed bone. Constraints,
+    drivers and other inheritance are left to the scene; a remapped scene time fails the check and is sampled."""
+    out = run_scenario(blender_python, "fcurve_pose", clip_paths["walk"], tmp_path=tmp_path,
+                       script=HERE / "scene_scenarios.py")  # fmt: skip
+    assert out["walk_error"] is not None and out["walk_error"] < 1e-5
+    assert out["chain_error"] is not None and out["chain_error"] < 1e-5
+    assert out["every_frame_error"] is not None and out["every_frame_error"] < 1e-5
+    assert out["not_plain"] == {"constraint": None, "driver": None, "inherit_rotation": None}
+    assert out["plain_again"]
+    assert out["remapped_error"] < 1e-6

@@ -403,3 +403,26 @@ def test_legacy_is_the_default_and_unchanged(tmp_path: Path) -> None:
     np.testing.assert_array_equal(default, legacy)
     canonical, _ = bvh_to_smpl22(clip, units_to_m=0.01, skeleton="canonical")
     assert np.abs(canonical - legacy).max() > 0.01  # the conventions do differ
+
+
+def test_a_rigs_rest_reference_is_computed_once_and_cannot_be_changed() -> None:
+    """Reading a motion and writing the result back share the rest's reference (kept per rig and mapping): the
+    same figures every time, arrays that refuse writes, a corrections dict of the caller's own, and another rest
+    (the A-pose) or another mapping gets its own reference."""
+    rig = a_pose_rig()
+    indices = joint_map_of(rig).source_indices(rig.names)
+    first, second = rig_reference(rig, indices), rig_reference(rig, indices)
+    np.testing.assert_array_equal(first.joints, second.joints)
+    assert first.corrections and first.corrections == second.corrections
+    first.corrections.clear()
+    assert rig_reference(rig, indices).corrections == second.corrections
+    with pytest.raises(ValueError):
+        first.joints[0, 0] = 1.0
+    computed = rig_reference(rig, indices, *(a[0] for a in rig.forward_kinematics(rig.rest_rotations[None],
+                                                                                  rig.rest_offsets[None])))
+    np.testing.assert_allclose(first.joints, computed.joints, atol=1e-12)
+    moved = moved_rig()
+    assert not np.allclose(rig_reference(moved, indices).joints, first.joints, atol=1e-3)
+    fewer = indices.copy()
+    fewer[smpl22.JOINT_NAMES.index("spine3")] = -1
+    assert not np.allclose(rig_reference(rig, fewer).joints, first.joints, atol=1e-6)
