@@ -414,6 +414,12 @@ def scenario_rigify(out: dict, walk_bvh: str) -> None:
             pose_bone.keyframe_insert("rotation_axis_angle", frame=frame)
     rig.pose.bones["thigh_parent.L"][rig_controls.IK_FK_PROPERTY] = 0.0  # keyed in IK: the result switches to FK
     rig.pose.bones["thigh_parent.L"].keyframe_insert(f'["{rig_controls.IK_FK_PROPERTY}"]', frame=1)
+    rig.pose.bones["upper_arm_parent.R"]["pole_vector"] = True  # this arm's IK chain aims at its pole control
+    heel = rig.pose.bones["foot_heel_ik.L"]  # the IK foot rolls on its heel: what the foot control carries changes
+    heel.rotation_mode = "XYZ"
+    for frame in range(1, RIGIFY_FRAMES + 1, 6):
+        heel.rotation_euler = (0.25 * np.sin(0.3 * frame), 0.0, 0.0)
+        heel.keyframe_insert("rotation_euler", frame=frame)
 
     job = transfer_job.read_job(bpy.context, transfer_job.Request(content_object=rig.name, content_action=content.name,
                                                                   style_kind="PRESET", style_preset="elderly"))
@@ -436,6 +442,16 @@ def scenario_rigify(out: dict, walk_bvh: str) -> None:
     out["bake_left"] = [o.name for o in bpy.data.objects if o.name.startswith(rig_controls.BAKE_NAME)] + [
         c.name for b in rig.pose.bones for c in b.constraints if c.name == rig_controls.BAKE_NAME]
     out["frame_after"] = scene.frame_current
+    out["limbs"] = sorted(limb.target for limb in job.rigify.limbs) if job.rigify else None
+    out["carried"] = sorted(b for limb in job.rigify.limbs for b in limb.carried) if job.rigify else None
+    for fcurve in curves:  # every limb switched back to IK: the snapped IK controls pose it
+        if fcurve.data_path.endswith(f'["{rig_controls.IK_FK_PROPERTY}"]'):
+            for key in fcurve.keyframe_points:
+                key.co[1] = 0.0
+            fcurve.update()
+    in_ik = transfer_job.smpl22_joints(bpy.context, rig, action, "result", "canonical")[3]
+    out["ik_joint_error_m"] = float(np.linalg.norm(in_ik - walk, axis=-1).max())
+    out["ik_per_joint_mm"] = np.round(1000 * np.linalg.norm(in_ik - walk, axis=-1).max(axis=0), 1).tolist()
     out["transfer"] = _attempt(bpy, content_object=rig.name, content_action=content.name, style_preset="proud",
                                steps=5)  # fmt: skip
 

@@ -68,20 +68,32 @@ RIGIFY_CONTROLS = {"torso", "spine_fk", "spine_fk.001", "spine_fk.002", "spine_f
                        "toe_fk"))}  # fmt: skip
 
 
+RIGIFY_IK_CONTROLS = {f"{bone}.{side}" for side in "LR" for bone in (
+    "foot_ik", "thigh_ik", "thigh_ik_target", "toe_ik", "hand_ik", "upper_arm_ik", "upper_arm_ik_target",
+    "MCH-shin_ik", "MCH-forearm_ik")}  # fmt: skip
+
+
 def test_a_generated_rigify_rig_is_keyed_on_its_fk_controls(rigify: dict) -> None:
     """A real walk written onto a generated Rigify rig reads back from its DEF- bones within 1 cm at every joint and
-    frame; the keys are on its FK controls and torso (none on DEF-, ORG- or MCH- bones; the spine's twist on its two
-    middle tweaks), the content's other keys (hips, chest) are kept, every limb is switched to FK (the content's IK
-    key replaced), nothing of the bake is left, and the report says so."""
+    frame; the keys are on its FK controls and torso (the spine's twist on its two middle tweaks), the content's
+    other keys (hips, chest, a heel roll) are kept, every limb is switched to FK (the content's IK key replaced),
+    nothing of the bake is left, and the report says so. The IK controls are snapped to the result: switched back
+    to IK (a leg rolling on its heel, an arm aiming at its pole), every limb reads back within 1 mm too. Of the
+    mechanism bones only the IK chains' second bones are keyed: their start bend, which the solver keeps."""
     assert rigify["joint_error_m"] < 0.01, rigify["per_joint_mm"]
     assert set(rigify["controls"]) | {rigify["torso"]} == RIGIFY_CONTROLS
-    keyed = set(rigify["keyed_bones"])  # and the content's hips and chest, and the spine's twist on its tweaks
-    expected = RIGIFY_CONTROLS | {"hips", "chest", "tweak_spine.001", "tweak_spine.002"}
+    keyed = set(rigify["keyed_bones"])  # and the content's hips, chest and heel, and the spine's twist on its tweaks
+    expected = RIGIFY_CONTROLS | RIGIFY_IK_CONTROLS | {"hips", "chest", "tweak_spine.001", "tweak_spine.002",
+                                                       "foot_heel_ik.L"}  # fmt: skip
     assert keyed == expected, keyed ^ expected
     assert sorted(path.split('"')[1] for path in rigify["switches"]) == [
         "thigh_parent.L", "thigh_parent.R", "upper_arm_parent.L", "upper_arm_parent.R"]
     assert all(values == [1.0] for values in rigify["switches"].values()), rigify["switches"]
     assert "limbs switched to FK" in rigify["controls_line"], rigify["controls_line"]
+    assert "switching back to IK keeps it" in rigify["controls_line"], rigify["controls_line"]
+    assert rigify["limbs"] == ["foot_ik.L", "foot_ik.R", "hand_ik.L", "hand_ik.R"]
+    assert rigify["carried"] == ["toe_ik.L", "toe_ik.R"]
+    assert rigify["ik_joint_error_m"] < 0.001, rigify["ik_per_joint_mm"]
     assert rigify["bake_left"] == [] and rigify["frame_after"] == 1
     assert rigify["transfer"]["result"] == ["FINISHED"], rigify["transfer"]
 
