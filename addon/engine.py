@@ -70,7 +70,7 @@ _warm_ups: dict[tuple[str, str, str, int | None], threading.Thread] = {}  # what
 
 
 def warm_up_in_background(model_dir: str, options: SamplingOptions) -> threading.Thread | None:
-    """Load the model and backend ``options`` name, and run one tiny transfer, in a daemon thread, once per
+    """Load the model and backend ``options`` name, and run one short transfer (2 steps), in a daemon thread, once per
     (model folder, backend, precision, threads): so the first Transfer Style pays neither for loading nor for
     first-call set-up. Not for the torch backend (importing torch takes seconds); ``auto`` never imports torch
     without an NVIDIA driver. Returns the thread (None when there is nothing to warm). Errors are left for the
@@ -87,7 +87,10 @@ def warm_up_in_background(model_dir: str, options: SamplingOptions) -> threading
     return thread
 
 
-WARM_UP_SECONDS = 1.0  # the tiny transfer's content length
+# The warm-up transfer's content length: as long as a typical action (four windows), so that onnxruntime has sized
+# its buffers before the first click (measured, 300-frame action: the first click 0.07 s slower than the next ones
+# on average instead of 0.13 s after a one-second warm-up, which took 0.04 s in its thread against 0.12 s).
+WARM_UP_SECONDS = 10.0
 WARM_UP_STEPS = 2
 
 
