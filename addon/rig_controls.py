@@ -95,7 +95,8 @@ class IKLimb:
     control that carries it (``foot_ik.L``); pole: the pole control (``thigh_ik_target.L``), used while the
     constraint that names it is the one not muted; fk: each IK-side bone -> the FK control the same ``ORG-`` bone
     copies (``thigh_ik.L`` -> ``thigh_fk.L``, ``MCH-shin_ik.L`` -> ``shin_fk.L``, ``MCH-thigh_ik_target.L`` ->
-    ``foot_fk.L``, ``toe_ik.L`` -> ``toe_fk.L``); carried: the other IK-side controls below the target control.
+    ``foot_fk.L``, ``toe_ik.L`` -> ``toe_fk.L``); carried: the other IK-side controls below the target control;
+    rest_bend: the solved bone's rest rotation (3, 3) in the root's frame.
     """
 
     solved: str
@@ -105,6 +106,7 @@ class IKLimb:
     pole: str
     fk: dict[str, str]
     carried: list[str]
+    rest_bend: np.ndarray  # (3, 3) the solved bone's rest rotation in the root's frame
 
     def controls(self) -> list[str]:
         """The bones keyed for this limb: its IK controls and the chain's second bone (its start pose)."""
@@ -203,9 +205,10 @@ def _ik_limbs(obj: bpy.types.Object) -> list[IKLimb]:
         below_target = [name for name in fk if name not in (root.name, target, target_bone)
                         and not _is_mechanism(name) and target in _ancestors(obj, name)]  # fmt: skip
         poles = [c.pole_subtarget for c in chains if c.pole_target == obj and c.pole_subtarget in obj.pose.bones]
+        rest_root, rest_solved = (np.array(b.bone.matrix_local)[:3, :3] for b in (root, pose_bone))
         limbs.append(IKLimb(pose_bone.name, root.name, target_bone, target, poles[0] if poles else "",
                             {name: fk[name] for name in (pose_bone.name, root.name, target_bone, *below_target)},
-                            below_target))  # fmt: skip
+                            below_target, rest_root.T @ rest_solved))  # fmt: skip
     return limbs
 
 
@@ -265,7 +268,7 @@ def _turn_about(point: np.ndarray, axis: np.ndarray, angle_rad: float) -> np.nda
 def _angle_about(axis: np.ndarray, u: np.ndarray, v: np.ndarray) -> float:
     """The signed angle (radians) about the unit ``axis`` from ``u`` to ``v`` (both (3,), seen across the axis)."""
     u, v = u - axis * (axis @ u), v - axis * (axis @ v)
-    return float(np.arctan2(axis @ np.cross(u, v), u @ v))
+    return float(np.arctan2(axis @ quaternion.cross(u, v), u @ v))
 
 
 class _Evaluated:
@@ -303,12 +306,12 @@ def _hinged_start(
     hinge_local = rest_bend[:, 0]  # the knee's X axis in the first bone's frame, across that bone
     hinge_local = quaternion.unit(hinge_local - hinge_local[1] * along)
     fk_hinge = root_fk[:3, :3] @ hinge_local / np.linalg.norm(root_fk[:3, 0])
-    normal = np.cross(thigh_y, shin_y)
+    normal = quaternion.cross(thigh_y, shin_y)
     if np.linalg.norm(normal) < 1e-6:  # a straight limb: no bend plane, keep the FK side
         normal = fk_hinge - thigh_y * thigh_y.dot(fk_hinge)
     hinge = quaternion.unit(normal) * np.sign(normal.dot(fk_hinge) or 1.0)
-    local_frame = np.stack([hinge_local, along, np.cross(hinge_local, along)], axis=1)
-    world_frame = np.stack([hinge, thigh_y, np.cross(hinge, thigh_y)], axis=1)
+    local_frame = np.stack([hinge_local, along, quaternion.cross(hinge_local, along)], axis=1)
+    world_frame = np.stack([hinge, thigh_y, quaternion.cross(hinge, thigh_y)], axis=1)
     start = np.eye(4)
     start[:3, :3] = world_frame @ local_frame.T
     start[:3, 3] = hip
@@ -336,9 +339,7 @@ def _snap(evaluated: _Evaluated, limb: IKLimb, shift: np.ndarray, with_torso: se
     for bone in limb.carried:
         keys[bone] = evaluated.local(bone, np.linalg.inv(correction) @ evaluated.pose(limb.fk[bone]))
     root_pose, solved_pose = evaluated.pose(limb.fk[limb.root]), evaluated.pose(limb.fk[limb.solved])
-    rest_root, rest_solved = (np.array(evaluated.obj.data.bones[b].matrix_local) for b in (limb.root, limb.solved))
-    start, bend = _hinged_start(root_pose, solved_pose[:3, 3], tip[:3, 3],
-                                np.linalg.inv(rest_root[:3, :3]) @ rest_solved[:3, :3])  # fmt: skip
+    start, bend = _hinged_start(root_pose, solved_pose[:3, 3], tip[:3, 3], limb.rest_bend)
     keys[limb.root] = evaluated.local(limb.root, start)
     keys[limb.solved] = bend
     if limb.pole:
