@@ -245,7 +245,8 @@ def find(obj: bpy.types.Object, bones: dict[str, str]) -> RigifyControls | None:
             tweaks.setdefault(tweak, bone)
     switches = [f'pose.bones["{bpy.utils.escape_identifier(b.name)}"]["{IK_FK_PROPERTY}"]'
                 for b in obj.pose.bones if IK_FK_PROPERTY in b.keys()]  # fmt: skip
-    limbs = [limb for limb in _ik_limbs(obj) if not set(limb.controls()) & {*rotated, *tweaks, torso}]
+    limbs = [limb for limb in _ik_limbs(obj)  # snapped onto an FK tip the result turns, keying nothing else's controls
+             if limb.fk[limb.target_bone] in rotated and not set(limb.controls()) & {*rotated, *tweaks, torso}]
     return RigifyControls(rotated, torso, bones["pelvis"], switches, tweaks, limbs)
 
 
@@ -370,7 +371,7 @@ def bake(
     # Each control's armature-space target: its mapped bone's target, through their rest poses.
     aims = {c: targets[b] @ np.linalg.inv(rest[b]) @ rest[c] for c, b in turned.items()}
     aims[controls.torso] = targets[controls.pelvis] @ np.linalg.inv(rest[controls.pelvis]) @ rest[controls.torso]
-    limbs = [limb for limb in controls.limbs if limb.fk[limb.target_bone] in aims]
+    limbs = controls.limbs
     # The target control's offset from the target bone (by the rest, then the previous frame's evaluation).
     offsets = {limb.target: np.linalg.inv(np.array(obj.data.bones[limb.target_bone].matrix_local))
                @ np.array(obj.data.bones[limb.target].matrix_local) for limb in limbs}  # fmt: skip
