@@ -38,6 +38,7 @@ FK result in the same evaluations, so that switching a limb back to IK keeps the
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import bpy
@@ -323,6 +324,11 @@ def _hinged_start(
     return start, bend
 
 
+def _target_offset(pose: Callable[[str], np.ndarray], limb: IKLimb) -> np.ndarray:
+    """(4, 4) the target control in the frame of the chain's target bone, from their matrices ``pose(bone)``."""
+    return np.linalg.inv(pose(limb.target_bone)) @ pose(limb.target)
+
+
 def _snap(evaluated: _Evaluated, limb: IKLimb, shift: np.ndarray, with_torso: set[str]) -> dict[str, np.ndarray]:
     """The limb's IK keys (bone -> (4, 4) local matrix) that pose its IK chain as its FK controls are posed in
     ``evaluated`` and then moved by ``shift (3,)`` (the torso's correction, which moves the controls ``with_torso``
@@ -373,8 +379,8 @@ def bake(
     aims[controls.torso] = targets[controls.pelvis] @ np.linalg.inv(rest[controls.pelvis]) @ rest[controls.torso]
     limbs = controls.limbs
     # The target control's offset from the target bone (by the rest, then the previous frame's evaluation).
-    offsets = {limb.target: np.linalg.inv(np.array(obj.data.bones[limb.target_bone].matrix_local))
-               @ np.array(obj.data.bones[limb.target].matrix_local) for limb in limbs}  # fmt: skip
+    offsets = {limb.target: _target_offset(lambda b: np.array(obj.data.bones[b].matrix_local), limb)
+               for limb in limbs}  # fmt: skip
     scene = context.scene
     frame_before, subframe_before = scene.frame_current, scene.frame_subframe
     state = animdata.play_only(obj, action)
@@ -413,18 +419,17 @@ def bake(
         if limbs:  # the first frame's offsets and shift, so that its chains are solved for the right targets too
             hung = {c: obj.pose.bones[c].parent.name for limb in limbs for c in (limb.target, limb.pole)
                     if c and obj.pose.bones[c].parent is not None}  # fmt: skip
-            nudge = np.eye(4)
-            nudge[:3, 3] = TORSO_NUDGE
-            aims[controls.torso] = nudge @ aims[controls.torso]
+            torso_aims = aims[controls.torso]
+            aims[controls.torso] = torso_aims.copy()
+            aims[controls.torso][:, :3, 3] += TORSO_NUDGE
             nudged = evaluate(0)
             nudged_parents = {c: nudged.pose(parent) for c, parent in hung.items()}
-            aims[controls.torso] = np.linalg.inv(nudge) @ aims[controls.torso]
+            aims[controls.torso] = torso_aims
             evaluated = evaluate(0)
             with_torso = {c for c, parent in hung.items()
                           if np.abs(nudged_parents[c][:3, 3] - evaluated.pose(parent)[:3, 3]).max() > 1e-6}  # fmt: skip
             shift[:3, 3] = -torso_offset(evaluated, 0)
-            for limb in limbs:
-                offsets[limb.target] = np.linalg.inv(evaluated.pose(limb.target_bone)) @ evaluated.pose(limb.target)
+            offsets.update({limb.target: _target_offset(evaluated.pose, limb) for limb in limbs})
         for t in range(len(frames)):
             evaluated = evaluate(t)
             for control in aims:
@@ -438,7 +443,7 @@ def bake(
             for limb in limbs:
                 for control, key in _snap(evaluated, limb, offset, with_torso).items():
                     basis[control][t] = key
-                offsets[limb.target] = np.linalg.inv(evaluated.pose(limb.target_bone)) @ evaluated.pose(limb.target)
+                offsets[limb.target] = _target_offset(evaluated.pose, limb)
     finally:
         for geometry in left_out:
             geometry.hide_viewport = False
