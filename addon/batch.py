@@ -20,7 +20,7 @@ from pathlib import Path
 import bpy
 
 from mcm_ldm_core.model_files import ModelFolder, ModelNotFoundError
-from mcm_ldm_core.options import OptionsError, SamplingOptions
+from mcm_ldm_core.options import STARTS, OptionsError, SamplingOptions
 
 from . import engine, properties
 from . import job as transfer_job
@@ -41,6 +41,7 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument("--object", default="", help="the content armature (default: each action's own)")
     parser.add_argument("--guidance", type=float, default=None, help="guidance scale (default: the model's)")
     parser.add_argument("--strength", type=float, default=None, help="edit strength in (0, 1] (default: the model's)")
+    parser.add_argument("--start", choices=STARTS, default=None, help="inversion or noise (default: the model's)")
     parser.add_argument("--steps", type=int, default=None, help="DDIM steps (default: the model's)")
     parser.add_argument("--seed", type=int, default=None, help="random seed (default 0)")
     parser.add_argument("--backend", choices=list(engine.BACKEND_CHOICES), default=None, help="default: auto")
@@ -70,7 +71,7 @@ def sampling_options(args: argparse.Namespace, model_dir: str, threads: int | No
     config = ModelFolder.load(model_dir or None).config
     backend, precision = engine.BACKEND_CHOICES[args.backend] if args.backend else (None, None)
     return SamplingOptions.defaults(
-        config, guidance=args.guidance, strength=args.strength, steps=args.steps, seed=args.seed,
+        config, guidance=args.guidance, strength=args.strength, start=args.start, steps=args.steps, seed=args.seed,
         trajectory=args.trajectory, foot_lock=False if args.no_foot_lock else None, backend=backend,
         precision=precision, threads=threads,
     ).validate(config)  # fmt: skip
@@ -111,8 +112,8 @@ def run(args: argparse.Namespace, options: SamplingOptions) -> dict:
         "blend": bpy.data.filepath,
         "pattern": args.actions,
         "style": args.style_action or args.style_preset,
-        "options": {name: getattr(options, name) for name in ("guidance", "strength", "steps", "seed", "trajectory",
-                                                              "foot_lock", "backend", "precision")},  # fmt: skip
+        "options": {name: getattr(options, name) for name in ("guidance", "strength", "start", "steps", "seed",
+                                                              "trajectory", "foot_lock", "backend", "precision")},
         "actions": entries,
         "succeeded": len(entries) - len(failed),
         "failed": len(failed),

@@ -2,9 +2,9 @@
 conditions and replaces the keys of the result action in place. Slider moves are debounced with a timer (UI);
 `apply` does it at once (headless and tests, where timers never fire).
 
-Live updates sample at most `LIVE_STEPS` DDIM steps, the fast preview setting: the evaluation report finds its
-quality within noise of 50 steps (docs/evaluation.md), and it keeps an update of a 10 s clip under a second on two
-cores. Run Transfer Style again for the panel's full step count.
+Live updates sample at most `LIVE_STEPS` DDIM steps (the shipped model's default, 10, is below it), which keeps an
+update of a 10 s clip under a second on two cores whatever the panel's step count; run Transfer Style again for
+a larger one.
 
 Only names and numpy arrays are kept between calls (no Blender structs, which undo or a file load would free).
 """

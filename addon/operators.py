@@ -36,8 +36,9 @@ def settings_request(context: bpy.types.Context) -> transfer_job.Request:
     content = content_object(context, settings)
     backend, precision = engine.BACKEND_CHOICES[settings.backend]
     options = SamplingOptions(guidance=settings.guidance, steps=settings.steps, strength=settings.strength,
-                              seed=settings.seed, trajectory=settings.trajectory, foot_lock=settings.foot_lock,
-                              backend=backend, precision=precision, threads=threads)  # fmt: skip
+                              start=settings.start, seed=settings.seed, trajectory=settings.trajectory,
+                              foot_lock=settings.foot_lock, backend=backend, precision=precision,
+                              threads=threads)  # fmt: skip
     return transfer_job.Request(
         content_object=_name(content),
         content_action=_name(settings.content_action),
@@ -61,7 +62,7 @@ ARGUMENTS = ("content_object", "content_action", "style_object", "style_action",
 # How often the running transfer's modal handler looks at the worker: the result is written at most this long after
 # the worker ends (the whole transfer of a 10 s clip takes about 0.4 s; a 0.1 s poll added up to a quarter of it).
 POLL_S = 0.02
-SAMPLING_ARGUMENTS = ("guidance", "steps", "strength", "seed", "trajectory", "foot_lock")  # SamplingOptions fields
+SAMPLING_ARGUMENTS = ("guidance", "steps", "strength", "start", "seed", "trajectory", "foot_lock")  # options' fields
 
 
 class MCM_LDM_OT_transfer_style(bpy.types.Operator):
@@ -83,6 +84,8 @@ class MCM_LDM_OT_transfer_style(bpy.types.Operator):
                        options={"SKIP_SAVE"})  # fmt: skip
     strength: FloatProperty(name="Strength", min=STRENGTH_LIMITS[0], max=STRENGTH_LIMITS[1],
                             default=properties.DEFAULTS.strength, options={"SKIP_SAVE"})  # fmt: skip
+    start: EnumProperty(name="Start", items=properties.START_ITEMS, default=properties.DEFAULTS.start,
+                        options={"SKIP_SAVE"})  # fmt: skip
     seed: IntProperty(name="Seed", min=0, default=properties.DEFAULTS.seed, options={"SKIP_SAVE"})
     output_name: StringProperty(name="Output Action", options={"SKIP_SAVE"})
     backend: EnumProperty(name="Backend", items=properties.BACKEND_ITEMS, options={"SKIP_SAVE"},

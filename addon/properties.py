@@ -13,7 +13,7 @@ from bpy.props import (
     StringProperty,
 )
 
-from mcm_ldm_core.options import GUIDANCE_LIMITS, STEPS_LIMITS, STRENGTH_LIMITS, TRAJECTORIES, sampling_ranges
+from mcm_ldm_core.options import GUIDANCE_LIMITS, STARTS, STEPS_LIMITS, STRENGTH_LIMITS, TRAJECTORIES, sampling_ranges
 
 from . import engine, live
 
@@ -30,6 +30,12 @@ TRAJECTORY_LABELS = {  # a name and a tooltip for each of the options' trajector
     "free": ("Free", "the root path exactly as the model generates it, drift included"),
 }
 TRAJECTORY_ITEMS = [(name, *TRAJECTORY_LABELS[name]) for name in TRAJECTORIES]
+START_LABELS = {  # a name and a tooltip for each of the options' starts
+    "inversion": ("Keep", "invert the content's own latent to the first step: its timing and poses are kept closely"),
+    "noise": ("Regenerate", "noise the content's latent to the first step (SDEdit): more of the style on unfamiliar "
+              "motion, less of its own timing and poses"),
+}
+START_ITEMS = [(name, *START_LABELS[name]) for name in STARTS]
 REST_ITEMS = [
     ("REST", "Rest Pose", "the armature's rest pose is its T-pose (A-poses and bent limbs are detected and corrected)"),
     ("FRAME", "Frame", "a frame of the action in which the character stands in a T-pose (models of the canonical "
@@ -92,6 +98,7 @@ class TransferSettings(bpy.types.PropertyGroup):
                             subtype="FACTOR", update=_live_setting_changed,
                             description="edit strength: 1 regenerates the motion from noise, lower keeps more of "
                                         "the content's timing and poses")  # fmt: skip
+    start: EnumProperty(name="Start", items=START_ITEMS, default=DEFAULTS.start)
     live: BoolProperty(name="Live", default=False,
                        description="re-run the last transfer when the guidance or the strength changes")  # fmt: skip
     steps: IntProperty(name="Steps", min=STEPS_LIMITS[0], max=STEPS_LIMITS[1], default=DEFAULTS.steps,

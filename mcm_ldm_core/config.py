@@ -84,6 +84,7 @@ class DiffusionConfig:
     sample_steps: int = 50  # the default DDIM steps of a transfer (mcm_ldm_core.options)
     guidance: float = 2.5  # the default guidance scale of a transfer
     strength: float = 1.0  # the default edit strength of a transfer (1: from pure noise)
+    start: str = "noise"  # how a transfer reaches its first step (mcm_ldm_core.options.STARTS)
     style_dropout: float = 0.25  # probability of the null (zero) style in training
 
 

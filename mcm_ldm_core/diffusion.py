@@ -1,4 +1,5 @@
-"""The noise process in numpy: DDPM's scaled-linear schedule, a DDIM sampler, and classifier-free guidance.
+"""The noise process in numpy: DDPM's scaled-linear schedule, a DDIM sampler and its inversion, and classifier-free
+guidance.
 
 Notation (code name -> paper symbol):
 - ``alphas_cumprod[t]`` -> alpha_bar_t, the signal fraction at training step t (0-based, 0 = least noise)
@@ -77,6 +78,44 @@ def guided(eps_cond_uncond: Callable[[np.ndarray, int], tuple[np.ndarray, np.nda
     return eps_fn
 
 
+def _run_timesteps(num_steps: int, strength: float, alphas_cumprod: np.ndarray) -> tuple[DDIMScheduler, np.ndarray]:
+    """The scheduler of ``num_steps`` steps and the timesteps an edit of ``strength`` runs (most noisy first)."""
+    scheduler = DDIMScheduler(alphas_cumprod)
+    scheduler.set_timesteps(num_steps)
+    assert scheduler.timesteps is not None
+    run = steps_to_run(num_steps, strength)
+    if not 0.0 < strength <= 1.0 or run < 1:
+        raise ValueError(f"strength must be in (0, 1] and run at least one of {num_steps} steps, got {strength}")
+    return scheduler, scheduler.timesteps[num_steps - run :]
+
+
+def ddim_invert(
+    eps_fn: EpsFn,
+    z0: np.ndarray,
+    alphas_cumprod: np.ndarray,
+    num_steps: int,
+    callback: Callable[[int, int], None] | None = None,
+    *,
+    strength: float = 1.0,
+) -> np.ndarray:
+    """DDIM inversion: the clean latent ``z0`` taken up the timesteps an edit of ``strength`` runs, each step the
+    DDIM step in reverse (the noise predicted at the level below), to the first (noisiest) of them; one ``eps_fn``
+    call per timestep, ``callback(step_index, steps)`` after each. The DDIM steps down from there with the same
+    ``eps_fn`` give ``z0`` back up to the discretisation error."""
+    _, timesteps = _run_timesteps(num_steps, strength, alphas_cumprod)
+    z = z0.astype(np.float64)
+    below = None  # the level z is at: None is the clean latent
+    for i, t in enumerate(timesteps[::-1]):
+        alpha_below = alphas_cumprod[below] if below is not None else 1.0
+        eps = eps_fn(z, int(t if below is None else below))
+        z0_predicted = (z - np.sqrt(1.0 - alpha_below) * eps) / np.sqrt(alpha_below)
+        z = np.sqrt(alphas_cumprod[t]) * z0_predicted + np.sqrt(1.0 - alphas_cumprod[t]) * eps
+        below = int(t)
+        if callback is not None:
+            callback(i + 1, len(timesteps))
+    return z
+
+
 def ddim_sample(
     eps_fn: EpsFn,
     noise: np.ndarray,
@@ -86,28 +125,31 @@ def ddim_sample(
     *,
     strength: float = 1.0,
     z_init: np.ndarray | None = None,
+    invert_eps_fn: EpsFn | None = None,
 ) -> np.ndarray:
-    """Run DDIM to a clean latent; ``callback(step_index, steps_run)`` after each step.
+    """Run DDIM to a clean latent; ``callback(step_index, steps)`` after each network call.
 
     ``strength`` 1: from ``noise`` (the initial z_T) through all ``num_steps`` steps. ``strength`` S < 1 (SDEdit,
     diffusers' img2img ``strength``): only the last round(S * num_steps) steps of that schedule run, from ``z_init``
-    (a clean latent of the same shape) noised with ``noise`` to the first of them.
+    (a clean latent of the same shape) noised with ``noise`` to the first of them. With ``invert_eps_fn`` (at any
+    strength) the first step's latent is ``z_init`` taken there by `ddim_invert` with that prediction instead of
+    noised: twice the network calls, and the result keeps what the inversion's condition shares with the sampling's
+    (``noise`` is not used).
     """
-    scheduler = DDIMScheduler(alphas_cumprod)
-    scheduler.set_timesteps(num_steps)
-    assert scheduler.timesteps is not None
-    run = steps_to_run(num_steps, strength)
-    if not 0.0 < strength <= 1.0 or run < 1:
-        raise ValueError(f"strength must be in (0, 1] and run at least one of {num_steps} steps, got {strength}")
-    timesteps = scheduler.timesteps[num_steps - run :]
-    if strength == 1.0:
+    scheduler, timesteps = _run_timesteps(num_steps, strength, alphas_cumprod)
+    calls = len(timesteps) * (2 if invert_eps_fn is not None else 1)
+    if (strength < 1.0 or invert_eps_fn is not None) and (z_init is None or z_init.shape != noise.shape):
+        raise ValueError("an edit (strength below 1, or an inversion) needs z_init, a clean latent shaped as the noise")
+    if invert_eps_fn is not None:
+        progress = None if callback is None else (lambda done, _: callback(done, calls))
+        z = ddim_invert(invert_eps_fn, z_init, alphas_cumprod, num_steps, progress, strength=strength)
+    elif strength == 1.0:
         z = noise
     else:
-        if z_init is None or z_init.shape != noise.shape:
-            raise ValueError("a strength below 1 needs z_init, a clean latent shaped like the noise")
         z = add_noise(z_init, noise, np.full(len(noise), timesteps[0]), alphas_cumprod)
+    done = calls - len(timesteps)
     for i, t in enumerate(timesteps):
         z = scheduler.step(eps_fn(z, int(t)), int(t), z)
         if callback is not None:
-            callback(i + 1, run)
+            callback(done + i + 1, calls)
     return z

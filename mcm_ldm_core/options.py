@@ -9,11 +9,16 @@ add-on (its properties, operator and request), the Blender batch command, the ev
 - ``strength``: the edit strength S in (0, 1] (SDEdit, diffusers' img2img ``strength``): S = 1 starts from pure
   noise; S < 1 runs the last ``round(S * steps)`` steps from the content's own latent noised to that step, so a low
   strength keeps more of the content's timing and poses.
+- ``start``: how the first step's latent is made. ``noise``: from noise as ``strength`` says (SDEdit).
+  ``inversion``: the content's own latent taken up to that step by DDIM inversion conditioned on the content's own
+  style, then sampled down with the target style: the content's timing and poses are kept far more closely (its own
+  style given as the style, a clip comes back as itself), for twice the network calls per step; unfamiliar motion
+  (other studios') then takes less of the style.
 - ``seed``, ``trajectory`` (``keep``: the content's exact root path; ``model``: the model's root motion on the
   content's route, its slow drift removed; ``free``: the model's root path as generated), ``foot_lock``.
 - ``backend``, ``device``, ``precision``, ``threads``: where the networks run (used when a session opens).
 
-Defaults: ``guidance``, ``steps`` and ``strength`` are the model's (``[diffusion]`` of its ``config.toml``).
+Defaults: ``guidance``, ``steps``, ``strength`` and ``start`` are the model's (``[diffusion]`` of its ``config.toml``).
 Ranges (`sampling_ranges`): guidance 0 to the model's limit (a guidance-distilled student: the range it was
 distilled on; otherwise `GUIDANCE_LIMITS`), steps 1 to the model's training steps, strength above 0 up to 1,
 threads 1 to the number of CPUs. `GUIDANCE_LIMITS` and `STEPS_LIMITS` are the widest any model allows (the ranges
@@ -32,6 +37,7 @@ GUIDANCE_LIMITS = (0.0, 20.0)
 STEPS_LIMITS = (1, 1000)
 STRENGTH_LIMITS = (0.0, 1.0)  # the lower bound is excluded: S = 0 would run no step
 TRAJECTORIES = ("keep", "model", "free")
+STARTS = ("noise", "inversion")
 BACKENDS = ("auto", "onnx", "torch")
 DEVICES = ("auto", "cpu", "cuda")
 PRECISIONS = ("float32", "int8")  # int8: the ONNX backend's quantized sampling graphs
@@ -83,6 +89,7 @@ class SamplingOptions:
     guidance: float
     steps: int
     strength: float
+    start: str = "noise"
     seed: int = 0
     trajectory: str = "keep"
     foot_lock: bool = True
@@ -96,7 +103,7 @@ class SamplingOptions:
         """The model's defaults; ``overrides`` whose value is None keep the default (unset command-line flags)."""
         diffusion = config.diffusion
         options = cls(guidance=float(diffusion.guidance), steps=int(diffusion.sample_steps),
-                      strength=float(diffusion.strength))  # fmt: skip
+                      strength=float(diffusion.strength), start=str(diffusion.start))  # fmt: skip
         return options.replace(**overrides)
 
     def replace(self, **changes: Any) -> SamplingOptions:
@@ -127,7 +134,8 @@ class SamplingOptions:
             )
         if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:
             raise OptionsError(f"seed must be a whole number of at least 0, got {self.seed}")
-        choices = (("trajectory", self.trajectory, TRAJECTORIES), ("backend", self.backend, BACKENDS),
+        choices = (("start", self.start, STARTS), ("trajectory", self.trajectory, TRAJECTORIES),
+                   ("backend", self.backend, BACKENDS),
                    ("device", self.device, DEVICES), ("precision", self.precision, PRECISIONS))  # fmt: skip
         for name, value, allowed in choices:
             if value not in allowed:

@@ -25,7 +25,8 @@ Conditions are cached in a `StyleTransferSession`: the VAE encoding and trajecto
 style embedding are computed once; ``run(options)`` only samples, denoises and decodes. Every setting of a run is a
 `~mcm_ldm_core.options.SamplingOptions` (defaults and ranges from the model's configuration). With an edit
 strength below 1 (SDEdit), sampling starts from the content's own latent (the VAE encoding of its windows, root
-dims included, cached too) noised to the step the edit starts at.
+dims included, cached too) noised to the step the edit starts at; with ``start = "inversion"`` that latent is taken
+there by DDIM inversion conditioned on the content's own style embedding (cached too) instead.
 """
 
 from __future__ import annotations
@@ -228,6 +229,7 @@ class _ContentCondition:
     windows: np.ndarray  # (K, W, 263) normalised feature windows
     treadmill: np.ndarray | None = None  # (T, 3) travel added to an in-place locomotion clip (`treadmill`)
     motion_latent: np.ndarray | None = None  # (K, N, L): VAE mean of the full windows (the SDEdit start), on demand
+    own_style: np.ndarray | None = None  # (E,): the content's own style embedding (the inversion's), on demand
 
 
 # ----------------------------------------------------------------------------------------------------------------
@@ -313,6 +315,15 @@ class StyleTransferSession:
             content.motion_latent = np.asarray(mu, np.float32)
         return content.motion_latent
 
+    def _own_style(self) -> np.ndarray:
+        """The content's own unit style embedding (E,) (the mean over its windows), the inversion's style; cached."""
+        content = self._content
+        assert content is not None
+        if content.own_style is None:
+            embeddings = np.asarray(self.backend.embed_style(content.windows), dtype=np.float64)
+            content.own_style = _unit(embeddings.mean(axis=0), "the content's own style embedding").astype(np.float32)
+        return content.own_style
+
     def style_embedding(self, style: StyleInput | Sequence[StyleInput], weights: Sequence[float] | None = None
                         ) -> np.ndarray:  # fmt: skip
         """The unit style embedding ``(E,)`` of a style input or a weighted mix of several (mixed, renormalised).
@@ -359,9 +370,9 @@ class StyleTransferSession:
     def run(self, options: SamplingOptions | None = None, *, progress: Progress | None = None,
             **changes: object) -> TransferResult:  # fmt: skip
         """Stylize the prepared content with ``options`` (default: the session's), changed by ``changes`` (option
-        names: ``guidance``, ``steps``, ``strength``, ``seed``, ``trajectory``, ``foot_lock``); `OptionsError` (a
-        ValueError) for values the model does not accept. The backend options were used when the session opened.
-        Guidance 1.0 uses the conditional prediction alone (no unconditional batch)."""
+        names: ``guidance``, ``steps``, ``strength``, ``start``, ``seed``, ``trajectory``, ``foot_lock``);
+        `OptionsError` (a ValueError) for values the model does not accept. The backend options were used when the
+        session opened. Guidance 1.0 uses the conditional prediction alone (no unconditional batch)."""
         if self._content is None or self._style is None:
             raise RuntimeError("call prepare() (or set_content() and set_style()) before run()")
         options = (options or self.options).replace(**changes).validate(self.model.config)
@@ -386,12 +397,15 @@ class StyleTransferSession:
         rng = np.random.default_rng(options.seed)
         num_windows, tokens, latent_dim = content.mu.shape
         draws = np.stack([rng.standard_normal((2, tokens, latent_dim)) for _ in range(num_windows)])
+        inversion = options.start == "inversion"
         return _SamplingInputs(
             z_content=(content.mu + np.exp(0.5 * content.logvar) * draws[:, 0]).astype(np.float32),
             style=np.broadcast_to(style, (num_windows, len(style))).astype(np.float32),
             trajectory_emb=content.trajectory_emb,
             noise=draws[:, 1],
-            z_init=self._motion_latent() if options.strength < 1.0 else None,
+            z_init=self._motion_latent() if options.strength < 1.0 or inversion else None,
+            own_style=np.broadcast_to(self._own_style(), (num_windows, len(style))).astype(np.float32)
+            if inversion else None,
         )
 
     def reconstruct(self) -> TransferResult:
@@ -436,7 +450,8 @@ class _SamplingInputs:
     style: np.ndarray  # (K, E)
     trajectory_emb: np.ndarray  # (K, D)
     noise: np.ndarray  # (K, N, L)
-    z_init: np.ndarray | None  # (K, N, L) the content's own latent (edits below strength 1), else None
+    z_init: np.ndarray | None  # (K, N, L) the content's own latent (edits below strength 1, inversion), else None
+    own_style: np.ndarray | None  # (K, E) the content's own style (the inversion's condition), else None
 
 
 def _sample(backend: Backend, model: ModelFolder, pairs: Sequence[_SamplingInputs], options: SamplingOptions,
@@ -445,13 +460,18 @@ def _sample(backend: Backend, model: ModelFolder, pairs: Sequence[_SamplingInput
     cfg = model.config
     names = ("z_content", "style", "trajectory_emb", "noise")
     joined = {name: np.concatenate([getattr(p, name) for p in pairs]) for name in names}
-    z_init = np.concatenate([p.z_init for p in pairs]) if options.strength < 1.0 else None
+    z_init = np.concatenate([p.z_init for p in pairs]) if pairs[0].z_init is not None else None
     eps_fn = guided_eps_fn(backend, cfg.denoiser.guidance_input, joined["z_content"], joined["style"],
                            joined["trajectory_emb"], options.guidance)  # fmt: skip
+    invert_eps_fn = None
+    if options.start == "inversion":  # the content's own style, at the same guidance: its own style gives it back
+        invert_eps_fn = guided_eps_fn(backend, cfg.denoiser.guidance_input, joined["z_content"],
+                                      np.concatenate([p.own_style for p in pairs]), joined["trajectory_emb"],
+                                      options.guidance)  # fmt: skip
     alphas_cumprod = scaled_linear_alphas_cumprod(cfg.diffusion.train_steps, cfg.diffusion.beta_start,
                                                   cfg.diffusion.beta_end)  # fmt: skip
     z0 = ddim_sample(eps_fn, joined["noise"], alphas_cumprod, options.steps, callback=progress,
-                     strength=options.strength, z_init=z_init)  # fmt: skip
+                     strength=options.strength, z_init=z_init, invert_eps_fn=invert_eps_fn)  # fmt: skip
     ends = np.cumsum([len(p.noise) for p in pairs])
     return np.split(z0, ends[:-1])
 

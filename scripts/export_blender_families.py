@@ -5,12 +5,16 @@
 Runs in Blender (the PyPI bpy module) and writes ``DIR/<family>/<skeleton>/<clip>.npy``, SMPL-22 joints (T, 22, 3)
 in metres at 20 fps, for both retargeting conventions (``legacy``, ``canonical``); ``mcm-ldm eval`` scores them beside
 the BVH families when they are in its default folder (the user cache's ``blender-families``, the default here too).
+``index.json`` lists the clips written and the pairs of clips of one motion on two rigs (``same_motion``: the
+evaluation's cross-rig consistency).
 
 - ``quaternius``: every hand-keyed action of the first ``--characters`` Quaternius CC0 characters (FBX, imported with
   Blender's importer; `../shared/data/quaternius-cc0.tar.xz`). No character or action is in the training data.
 - ``rigify``: the held-out CMU-31 subject's clips (`data.MOTION_VALIDATION_SUBJECTS`), imported with Blender's BVH
   importer and put onto Rigify's human metarig by Blender's own constraints, baked (``tests/addon/constraint_bake``):
-  a rig of Rigify's names, rest and proportions, its motion made without our writer.
+  a rig of Rigify's names, rest and proportions, its motion made without our writer. Each metarig bone is aimed
+  along its segment of the source (`constraint_bake.direction_points`; a zero offset such as CMU's ``Hips`` to
+  ``LowerBack`` is skipped), so the two rigs' proportions do not bend the motion.
 """
 
 from __future__ import annotations
@@ -99,7 +103,7 @@ def export_rigify(out: Path) -> list[str]:
     import bpy
 
     from addon import mapping_store, rig_io
-    from constraint_bake import bake, constrain, source_points
+    from constraint_bake import bake, constrain, direction_points, source_points
     from retarget.mapping import detect_mapping
 
     sources = [p for f, p in find_motion_clips(DATA_DIR, default_cache_dir() / "raw")
@@ -119,12 +123,13 @@ def export_rigify(out: Path) -> list[str]:
         source = bpy.context.object
         points = source_points(mapping_store.joint_map_for(source, rig_io.armature_rig(source, bpy.context.scene))
                                .bones, source)  # fmt: skip
-        # The source scaled to the metarig's leg (hip over toes in the rests): the hips are located, the rest aimed.
+        # The source scaled to the metarig's leg (hip over toes in the rests): the hips are located, every mapped bone
+        # aimed along its segment of the source (`direction_points`), whatever the two rigs' proportions.
         source.scale = [_leg_height(metarig, {j: (b, 0.0) for j, b in metarig_map.bones.items()})
                         / _leg_height(source, points)] * 3  # fmt: skip
         bpy.context.view_layer.update()
         constrain(metarig, {joint: [bone] for joint, bone in metarig_map.bones.items()}, source, points,
-                  locate_every_joint=False)  # fmt: skip
+                  locate_every_joint=False, aims=direction_points(source, points, list(metarig_map.bones)))  # fmt: skip
         start, end = (int(frame) for frame in source.animation_data.action.frame_range)
         action = bake(metarig, start, min(end, start + int(MAX_CLIP_SECONDS * RIGIFY_FPS)), f"rigify_{path.stem}")
         failed = _save(out, "rigify", f"rigify_{path.stem}", metarig, action)
@@ -135,6 +140,17 @@ def export_rigify(out: Path) -> list[str]:
     return written
 
 
+def same_motion_pairs(index: dict) -> list[list[list[str]]]:
+    """Clips of one motion on two rigs, as [[family, clip], [family, clip]] (the evaluation's cross-rig
+    consistency): each Rigify clip with its CMU-31 source, and each action of the first Quaternius character with
+    the same action on every other."""
+    pairs = [[[RIGIFY_SOURCE_FAMILY, stem], ["rigify", f"rigify_{stem}"]] for stem in index["rigify"]]
+    actions = [{name[len(character) + 1 :]: name for name in names} for character, names in index["quaternius"].items()]
+    for other in actions[1:]:
+        pairs += [[["quaternius", actions[0][a]], ["quaternius", other[a]]] for a in sorted(actions[0].keys() & other)]
+    return pairs
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--out", type=Path, default=default_cache_dir() / BLENDER_FAMILIES_DIR,
@@ -142,6 +158,7 @@ def main() -> None:
     parser.add_argument("--characters", type=int, default=2, help="Quaternius characters (in name order)")
     args = parser.parse_args()
     index = {"quaternius": export_quaternius(args.out, args.characters), "rigify": export_rigify(args.out)}
+    index["same_motion"] = same_motion_pairs(index)
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / "index.json").write_text(json.dumps(index, indent=1))
     print(f"wrote {sum(len(v) for v in index['quaternius'].values())} Quaternius and {len(index['rigify'])} Rigify "

@@ -156,14 +156,15 @@ def evaluate(args: argparse.Namespace) -> dict[str, Any]:
     with progress_bar(total=len(pairs), desc="eval pairs", unit="pair") as bar:
         results, kept = evaluator.run(rows, pairs, progress=lambda done, total: bar.update(1), keep=keep)
     summaries = [r.summary(pairs, reference_embeddings) for r in results]
-    families = {}
+    families, consistency = {}, {}
     if not args.quick:
         if not blender_folder.is_dir():
             print(f"eval: no Blender rig families at {blender_folder} (scripts/export_blender_families.py writes "
                   "them): left out", file=sys.stderr)  # fmt: skip
-        print("eval: rig families (self-transfer, cross-family style transfer) ...", file=sys.stderr)
-        families = evaluate_families(evaluator.session("ours"), clips, classifiers, args.source, args.split,
-                                     FAMILY_CLIPS, skeleton, blender_folder)  # fmt: skip
+        print("eval: rig families (self-transfer, cross-family style transfer, cross-rig consistency) ...",
+              file=sys.stderr)
+        families, consistency = evaluate_families(evaluator.session("ours"), clips, classifiers, args.source,
+                                                  args.split, FAMILY_CLIPS, skeleton, blender_folder)  # fmt: skip
     report = {
         "model": args.model,
         "model_weights_sha256": weight_digests(models["ours"]),
@@ -179,6 +180,7 @@ def evaluate(args: argparse.Namespace) -> dict[str, Any]:
         "default_strength": ours_folder.config.diffusion.strength,
         "strength_rule": default_strength({s["name"]: s for s in summaries}),
         "families": families,
+        "cross_rig": consistency,
         "pair_clips": [
             {"content": p.content.name, "style": p.style.name, "reference": p.reference.name} for p in pairs
         ],  # fmt: skip

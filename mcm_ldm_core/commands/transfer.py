@@ -25,7 +25,7 @@ from retarget.smpl_clip import smpl22_clip
 from ..files import write_atomically
 from ..model_files import ModelFolder
 from ..motion_io import FPS, MotionFileError, load_motion
-from ..options import BACKENDS, DEVICES, PRECISIONS, TRAJECTORIES, OptionsError, SamplingOptions
+from ..options import BACKENDS, DEVICES, PRECISIONS, STARTS, TRAJECTORIES, OptionsError, SamplingOptions
 from ..pipeline import MIN_CONTENT_FRAMES, StyleTransferSession, TransferResult, mix_weights, preset_embedding
 from ..runtime import BackendError, load_backend
 from .errors import CommandError
@@ -156,6 +156,10 @@ def add_sampling_arguments(parser: argparse.ArgumentParser, *, trajectory: bool 
     parser.add_argument("--strength", type=float, default=None,
                         help="edit strength in (0, 1]: 1 regenerates from noise, lower keeps more of the content's "
                              "timing and poses (default: the model's)")  # fmt: skip
+    parser.add_argument("--start", choices=STARTS, default=None,
+                        help="inversion: the content's own latent inverted to the edit's first step (keeps its timing "
+                             "and poses closely); noise: noised to it, SDEdit (more of the style on unfamiliar "
+                             "motion) (default: the model's)")  # fmt: skip
     parser.add_argument("--steps", type=int, default=None, help="DDIM sampling steps (default: the model's)")
     parser.add_argument("--seed", type=int, default=None, help="random seed (default 0)")
     if trajectory:
@@ -172,7 +176,8 @@ def sampling_options(args: argparse.Namespace, model: ModelFolder) -> SamplingOp
     foot_lock = False if getattr(args, "no_foot_lock", False) else None
     try:
         return SamplingOptions.defaults(
-            model.config, guidance=args.guidance, steps=args.steps, strength=args.strength, seed=args.seed,
+            model.config, guidance=args.guidance, steps=args.steps, strength=args.strength, start=args.start,
+            seed=args.seed,
             trajectory=getattr(args, "trajectory", None), foot_lock=foot_lock, backend=args.backend,
             device=args.device, precision=args.precision, threads=args.threads,
         ).validate(model.config)  # fmt: skip

@@ -20,7 +20,7 @@ import numpy as np
 
 from ..model_files import ModelFolder
 from ..motion import FPS, joints_from_features
-from ..options import SamplingOptions
+from ..options import STARTS, SamplingOptions
 from ..pipeline import StyleTransferSession
 from .clips import ClipSource, EvalClip
 from .metrics import (
@@ -54,13 +54,14 @@ class RowSpec:
     guidance: float | None = None
     steps: int | None = None
     strength: float | None = None
+    start: str | None = None
     trajectory: str | None = None
     foot_lock: bool | None = None
     precision: str | None = None  # "int8": the ONNX backend's int8 sampling graphs
 
     def options(self, defaults: SamplingOptions, seed: int) -> SamplingOptions:
         """This row's sampling options on top of a model's ``defaults``."""
-        return defaults.replace(guidance=self.guidance, steps=self.steps, strength=self.strength,
+        return defaults.replace(guidance=self.guidance, steps=self.steps, strength=self.strength, start=self.start,
                                 trajectory=self.trajectory, foot_lock=self.foot_lock, seed=seed)  # fmt: skip
 
 
@@ -84,11 +85,12 @@ OURS_ROWS = (
     model_row(DEFAULT_ROW, "ours", "ours"),
     model_row("ours g 4.0", "ours", "ours", guidance=4.0),
     *(model_row(f"ours strength {s:g}", "ours", "ours", strength=s) for s in STRENGTH_SWEEP),
+    *(model_row(f"ours start {start}", "ours", "ours", start=start) for start in STARTS),
     model_row("ours trajectory model", "ours", "ours", trajectory="model"),
     model_row("ours trajectory free", "ours", "ours", trajectory="free"),
     model_row("ours no foot lock", "ours", "ours", foot_lock=False),
-    model_row("ours 20 steps (fast preview)", "ours", "ours", steps=20),
-    model_row("ours 10 steps (fast preview)", "ours", "ours", steps=10),
+    model_row("ours 20 steps", "ours", "ours", steps=20),
+    model_row("ours 6 steps (fast preview)", "ours", "ours", steps=6),
 )
 GUIDANCE_CURVE = ("ours g 1.0", DEFAULT_ROW, "ours g 4.0")  # the SRA/CRA trade-off plot
 INT8_ROW = model_row("ours int8 (ONNX)", "ours", "ours", precision="int8")  # the shipped defaults at int8

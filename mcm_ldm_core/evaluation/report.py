@@ -85,20 +85,29 @@ def markdown_bar(items: Sequence[BarItem]) -> str:
     return "\n".join(lines)
 
 
-def markdown_families(families: dict[str, dict[str, Any]], default_strength: float) -> str:
-    """Self-transfer per rig family (mm, root-relative, 20 fps) at the default strength and at 1, the VAE floor,
-    contact agreement and cross-family SRA."""
-    lines = ["| family | clips | VAE floor mean / wrists / feet | strength | self-transfer mean / wrists / feet | "
-             "contact agreement | cross-family SRA |", "|---|---:|---|---:|---|---:|---:|"]  # fmt: skip
+def markdown_families(families: dict[str, dict[str, Any]]) -> str:
+    """Per rig family and setting: self-transfer (mm, root-relative, 20 fps) beside the VAE floor, contact
+    agreement, and cross-family style transfer (SRA, and the results' distance from their contents)."""
+    lines = ["| family | clips | VAE floor mean / wrists / feet | setting | self-transfer mean / wrists / feet | "
+             "contact agreement | cross-family SRA | cross-family result from content (mm) |",
+             "|---|---:|---|---|---|---:|---:|---:|"]  # fmt: skip
     for family, entry in families.items():
         floor = entry["vae_floor"]
         floor_text = f"{floor['mean_mm']:.0f} / {floor['wrists_mm']:.0f} / {floor['feet_mm']:.0f}"
-        sra = _fmt(entry.get("cross_family_sra"), True)
-        for strength, figures in entry["strengths"].items():
-            mark = " (default)" if float(strength) == default_strength else ""
-            lines.append(f"| {family} | {entry['clips']} | {floor_text} | {strength}{mark} | "
+        for label, figures in entry["settings"].items():
+            apart = figures.get("cross_family_content_mm")
+            lines.append(f"| {family} | {entry['clips']} | {floor_text} | {label} | "
                          f"{figures['mean_mm']:.0f} / {figures['wrists_mm']:.0f} / {figures['feet_mm']:.0f} | "
-                         f"{_fmt(figures['contact_agreement'], True)} | {sra} |")  # fmt: skip
+                         f"{_fmt(figures['contact_agreement'], True)} | {_fmt(figures.get('cross_family_sra'), True)}"
+                         f" | {'-' if apart is None else f'{apart:.0f}'} |")  # fmt: skip
+    return "\n".join(lines)
+
+
+def markdown_cross_rig(consistency: dict[str, dict[str, Any]]) -> str:
+    """Cross-rig consistency per kind of pair: the two readings of one motion and their results (mm)."""
+    lines = ["| one motion on | pairs | content apart (mm) | results apart (mm) |", "|---|---:|---:|---:|"]
+    for kind, entry in consistency.items():
+        lines.append(f"| {kind} | {entry['pairs']} | {entry['content_mm']:.0f} | {entry['result_mm']:.0f} |")
     return "\n".join(lines)
 
 
@@ -127,7 +136,10 @@ def markdown_report(report: dict[str, Any]) -> str:
     ]
     if report.get("families"):
         parts += ["## Rig families: self-transfer and cross-family style transfer", "",
-                  markdown_families(report["families"], report["default_strength"]), ""]  # fmt: skip
+                  markdown_families(report["families"]), ""]  # fmt: skip
+    if report.get("cross_rig"):
+        parts += ["## Cross-rig consistency: one motion read from two rigs, styled the same way", "",
+                  markdown_cross_rig(report["cross_rig"]), ""]  # fmt: skip
     if report.get("strength_rule") is not None:
         parts += [f"Default-strength rule (lowest swept strength with SRA >= max(SRA at 1 - 3 points, 85 %)): "
                   f"{report['strength_rule']:g} (configured default: {report['default_strength']:g}).", ""]

@@ -239,6 +239,55 @@ def test_blender_family_clips_are_read_spread_and_checked(tmp_path: Path) -> Non
     assert blender_family_clips(tmp_path, "rigify", "canonical", limit=3) == []
 
 
+def test_cross_rig_consistency_measures_how_far_two_readings_of_one_motion_are(tmp_path: Path) -> None:
+    """One motion read twice (turned and moved on the second rig: the same motion) is 0 mm apart, content and
+    result; a wrist 10 cm higher on one rig is apart in the content (at most 10 cm / 22 joints), and the results
+    differ."""
+    from mcm_ldm_core.demo_clip import demo_walk
+    from mcm_ldm_core.evaluation.families import FamilyClip, cross_rig, same_motion_pairs
+    from mcm_ldm_core.motion import features_from_joints
+    from mcm_ldm_core.pipeline import StyleTransferSession
+
+    walk = demo_walk(duration_s=3.0).astype(np.float32)
+    quarter_turn = np.array([[0.0, 0.0, 1.0], [0.0, 1.0, 0.0], [-1.0, 0.0, 0.0]], dtype=np.float32)
+    turned = walk @ quarter_turn.T + np.array([2.0, 0.0, -1.0], dtype=np.float32)
+    raised = walk.copy()
+    raised[:, 20, 1] += 0.1
+
+    def clip(family: str, joints: np.ndarray) -> FamilyClip:
+        return FamilyClip(family, "walk", features_from_joints(joints))
+
+    session = StyleTransferSession(None, backend="onnx")
+    style = [features_from_joints(walk[::-1].copy())]
+    same = cross_rig(session, [(clip("cmu31", walk), clip("rigify", turned))], style, session.options)
+    assert same["pairs"] == 1 and same["content_mm"] < 0.5 and same["result_mm"] < 0.5, same
+    apart = cross_rig(session, [(clip("cmu31", walk), clip("rigify", raised))], style, session.options)
+    # read back on the canonical skeleton the wrist moves less than 10 cm (the forearm keeps its length)
+    assert 1.0 < apart["content_mm"] < 100 / 22 and apart["result_mm"] > 0.5, apart
+
+    assert same_motion_pairs(tmp_path) == [] and same_motion_pairs(None) == []
+    (tmp_path / "index.json").write_text(json.dumps({"rigify": ["125_01"], "same_motion": [
+        [["cmu31", "125_01"], ["rigify", "rigify_125_01"]]]}))  # fmt: skip
+    assert same_motion_pairs(tmp_path) == [(("cmu31", "125_01"), ("rigify", "rigify_125_01"))]
+
+
+def test_the_blender_families_index_pairs_each_motion_on_two_rigs() -> None:
+    """scripts/export_blender_families.py: each Rigify clip with its CMU-31 source, each Quaternius action shared
+    by the first character and another; an action one character lacks is not paired."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("export_families", Path("scripts/export_blender_families.py"))
+    script = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(script)
+    index = {"rigify": ["125_01"], "quaternius": {
+        "Female_A": ["Female_A_Walk", "Female_A_Run", "Female_A_Idle"], "Male_B": ["Male_B_Walk", "Male_B_Run"]}}
+    assert script.same_motion_pairs(index) == [
+        [["cmu31", "125_01"], ["rigify", "rigify_125_01"]],
+        [["quaternius", "Female_A_Run"], ["quaternius", "Male_B_Run"]],
+        [["quaternius", "Female_A_Walk"], ["quaternius", "Male_B_Walk"]],
+    ]  # fmt: skip
+
+
 # ---------------------------------------------------------------------------------------------------------------
 # The quick mode on the real archives (what CI runs): shipped model, shipped evaluation networks
 # ---------------------------------------------------------------------------------------------------------------

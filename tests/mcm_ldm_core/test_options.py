@@ -30,11 +30,13 @@ def shipped() -> ModelFolder:
 def test_defaults_are_the_model_configuration() -> None:
     config = shipped().config
     options = SamplingOptions.defaults(config)
-    assert (options.guidance, options.steps, options.strength) == (
-        config.diffusion.guidance, config.diffusion.sample_steps, config.diffusion.strength)  # fmt: skip
+    assert (options.guidance, options.steps, options.strength, options.start) == (
+        config.diffusion.guidance, config.diffusion.sample_steps, config.diffusion.strength,
+        config.diffusion.start)  # fmt: skip
     assert options.validate(config) is options
-    other = replace(config, diffusion=replace(config.diffusion, guidance=3.0, sample_steps=30, strength=0.7))
-    assert SamplingOptions.defaults(other).replace(seed=4) == SamplingOptions(3.0, 30, 0.7, seed=4)
+    other = replace(config, diffusion=replace(config.diffusion, guidance=3.0, sample_steps=30, strength=0.7,
+                                              start="noise"))  # fmt: skip
+    assert SamplingOptions.defaults(other).replace(seed=4) == SamplingOptions(3.0, 30, 0.7, "noise", seed=4)
 
 
 @pytest.mark.parametrize("command", ["transfer", "demo"])
@@ -45,6 +47,9 @@ def test_command_line_defaults_are_the_models(command: str) -> None:
     assert sampling_options(args, model) == SamplingOptions.defaults(model.config)
     other = replace(model, config=replace(model.config, diffusion=replace(model.config.diffusion, guidance=1.5)))
     assert sampling_options(args, other).guidance == 1.5  # read from the model, not written in the parser
+    starts = replace(model, config=replace(model.config, diffusion=replace(model.config.diffusion, start="noise")))
+    assert sampling_options(args, starts).start == "noise"
+    assert sampling_options(build_parser().parse_args([*argv, "--start", "noise"]), model).start == "noise"
 
 
 def test_evaluator_and_bench_defaults_are_the_models() -> None:
@@ -97,6 +102,7 @@ def test_ranges_come_from_the_model() -> None:
         ({"strength": 0.01, "steps": 20}, "runs no step"),
         ({"seed": -1}, "seed must be"),
         ({"trajectory": "straight"}, "trajectory must be one of keep, model"),
+        ({"start": "random"}, "^start must be one of noise, inversion, got 'random'$"),
         ({"backend": "tpu"}, "backend must be one of"),
         ({"precision": "int4"}, "precision must be one of"),
         ({"threads": 0}, "threads must be 1 to"),

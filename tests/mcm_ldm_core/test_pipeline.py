@@ -462,16 +462,16 @@ def test_shipped_model_minute_of_walking_has_no_jumps(style: str) -> None:
     assert max_jump(result.joints) <= max_jump(unlocked.joints) + LOCK_STEP_MARGIN_M
 
 
-@pytest.mark.parametrize("strength", [1.0, 0.6])
-def test_pairs_in_one_batch_are_the_single_transfers(fake, strength: float) -> None:
+@pytest.mark.parametrize(("strength", "start"), [(1.0, "noise"), (0.6, "noise"), (0.6, "inversion")])
+def test_pairs_in_one_batch_are_the_single_transfers(fake, strength: float, start: str) -> None:
     model, backend = fake
     pairs = [(demo_walk(), "elderly"), (demo_walk(6.0), demo_walk(2.0)), (demo_walk(3.0), "proud")]
-    batched = transfer_pairs(model, backend, pairs, seed=3, steps=4, strength=strength)
+    batched = transfer_pairs(model, backend, pairs, seed=3, steps=4, strength=strength, start=start)
     windows = sum(len(window_starts(len(c) - 1, FAKE_WINDOW)) for c, _ in pairs)
     assert backend.batch_sizes[-1] == 2 * windows  # every window of every pair (and both CFG halves) in one call
     for k, ((content, style), result) in enumerate(zip(pairs, batched)):
         single = transfer(content, style, model=model, runtime=FakeBackend(model), seed=3 + k, steps=4,
-                          strength=strength)  # fmt: skip
+                          strength=strength, start=start)  # fmt: skip
         np.testing.assert_allclose(result.joints, single.joints, atol=1e-5)
 
 
@@ -487,6 +487,35 @@ def test_a_strength_below_one_runs_fewer_steps_from_the_contents_own_latent(fake
     session.run(strength=0.5, steps=10)
     assert backend.calls["predict_noise"] - calls == 3 + 5  # round(S x 10) steps each
     assert backend.calls["encode_motion"] == 2  # its full windows encoded once, then cached
+
+
+def test_an_inversion_runs_each_step_twice_with_the_contents_own_style_encoded_once(fake) -> None:
+    model, backend = fake
+    session = StyleTransferSession(model, backend)
+    session.prepare(demo_walk(), "proud")
+    styles, calls = backend.calls["embed_style"], backend.calls["predict_noise"]
+    noised = session.run(strength=0.5, steps=10, start="noise")
+    assert backend.calls["predict_noise"] - calls == 5 and backend.calls["embed_style"] == styles
+    inverted = session.run(strength=0.5, steps=10, start="inversion")
+    session.run(strength=0.5, steps=10, start="inversion")
+    assert backend.calls["predict_noise"] - calls == 5 + 2 * 10  # up and down the 5 steps, twice
+    assert backend.calls["embed_style"] == styles + 1  # the content's own style, then cached
+    assert not np.allclose(inverted.joints, noised.joints)
+
+
+def test_the_shipped_model_gives_a_clip_styled_as_itself_back_closest_from_its_inversion() -> None:
+    """Self-transfer of the built-in walk (its own joints as the style): from the content's inverted latent the result
+    stays within 1.5x the VAE's own reconstruction error of it; from the noised latent (SDEdit) it does not."""
+    content = demo_walk(6.0)
+    session = StyleTransferSession(None, backend="onnx")
+    session.prepare(content, content)
+
+    def error_m(joints: np.ndarray) -> float:
+        return float(np.linalg.norm((joints - joints[:, :1]) - (content - content[:, :1]), axis=-1).mean())
+
+    floor = error_m(session.reconstruct().joints)
+    assert error_m(session.run(start="inversion").joints) < 1.5 * floor
+    assert error_m(session.run(start="noise").joints) > 1.5 * floor
 
 
 def test_the_final_frame_holds_the_last_pose_whatever_the_decoded_velocities(fake) -> None:
