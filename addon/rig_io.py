@@ -426,9 +426,9 @@ def replace_channel_keys(action: bpy.types.Action, frames: np.ndarray, channels:
 # The retargeter poses a rig by rotations and moves only the pelvis: every other bone keeps the content's local
 # translation. An IK constraint solved after the keys (a leg's IK on the shin, aiming at a foot control, its knee
 # turned by a pole target) would then pull the written FK legs back to the content's feet: `fit_result` keys the
-# armature's own IK targets at the end of their chains as the result poses them, and their pole targets around the
-# chains as they were in the content, so the solved constraints land on the written pose. It also keeps a looping
-# content a loop: game cycles (walk, run, idle) end on their first pose, the model's output does not.
+# armature's own IK targets at the end of their chains as the result poses them, and their pole targets where the
+# solver leaves the written pose alone, so the solved constraints land on it. It also keeps a looping content a loop:
+# game cycles (walk, run, idle) end on their first pose, the model's output does not.
 
 LOOP_ANGLE_RAD = np.radians(0.5)  # the content loops when every joint's first and last local rotations agree so
 LOOP_OFFSET = 0.002  # ... and its local translations (but the pelvis's) within this share of the rig's height
@@ -494,6 +494,7 @@ class IKControl:
 
     chain: the bones it solves, its owner first (``chain_count`` of them; 0: up to the root).
     tip_on_tail: the chain ends at the owner's tail (``use_tail``), else at its head.
+    pole_angle_rad: the constraint's ``pole_angle``.
     """
 
     owner: str
@@ -502,6 +503,7 @@ class IKControl:
     target: str
     pole: str | None
     tip_on_tail: bool
+    pole_angle_rad: float = 0.0
 
 
 @dataclass
@@ -552,7 +554,7 @@ def ik_controls(obj: bpy.types.Object) -> tuple[list[IKControl], list[str]]:
             if constraint.pole_target == obj and constraint.pole_subtarget in obj.pose.bones:
                 pole = constraint.pole_subtarget
             controls.append(IKControl(pose_bone.name, constraint.name, chain, constraint.subtarget, pole,
-                                      bool(constraint.use_tail)))  # fmt: skip
+                                      bool(constraint.use_tail), float(constraint.pole_angle)))  # fmt: skip
     return controls, skipped
 
 
@@ -566,15 +568,24 @@ def _set_head(rig: Rig, rotations: np.ndarray, translations: np.ndarray, j: int,
     translations[:, j] = quaternion.qrot(quaternion.qinv(world[:, parent]), target - positions[:, parent])
 
 
-def _chain_frame(root_head: np.ndarray, tip: np.ndarray, root_rotation: np.ndarray) -> np.ndarray:
-    """(T, 3, 3) orthonormal frames (columns): along root -> tip, the root bone's X axis made perpendicular to
-    that, and their cross product. An IK pole keeps its coordinates in this frame."""
-    along = tip - root_head
-    along = along / np.maximum(np.linalg.norm(along, axis=-1, keepdims=True), 1e-12)
-    x_axis = quaternion.qrot(root_rotation, np.array([1.0, 0.0, 0.0]))
-    side = x_axis - np.sum(x_axis * along, axis=-1, keepdims=True) * along
-    side = side / np.maximum(np.linalg.norm(side, axis=-1, keepdims=True), 1e-12)
-    return np.stack([along, side, np.cross(along, side)], axis=-1)
+def _unit_rows(vectors: np.ndarray) -> np.ndarray:
+    return vectors / np.maximum(np.linalg.norm(vectors, axis=-1, keepdims=True), 1e-12)
+
+
+def _pole_place(root_head: np.ndarray, tip: np.ndarray, root_rotation: np.ndarray, pole_angle_rad: float,
+                content_offset: np.ndarray, content_along: np.ndarray) -> np.ndarray:  # fmt: skip
+    """Where an IK pole (T, 3) leaves a chain posed as it is: Blender's solver turns the chain about root -> tip
+    until the root bone's X axis turned by the pole angle about its Y (X cos a + Z sin a), taken perpendicular to
+    root -> tip, points at the pole, so a pole on that line leaves the pose alone. It keeps its distance along and
+    off the chain as in the content (``content_offset``: pole - root there, ``content_along``: the content's unit
+    root -> tip)."""
+    along = _unit_rows(tip - root_head)
+    up = (np.cos(pole_angle_rad) * quaternion.qrot(root_rotation, np.array([1.0, 0.0, 0.0]))
+          + np.sin(pole_angle_rad) * quaternion.qrot(root_rotation, np.array([0.0, 0.0, 1.0])))  # fmt: skip
+    side = _unit_rows(up - np.sum(up * along, axis=-1, keepdims=True) * along)
+    on_line = np.sum(content_offset * content_along, axis=-1, keepdims=True)
+    off_line = np.linalg.norm(content_offset - on_line * content_along, axis=-1, keepdims=True)
+    return root_head + on_line * along + off_line * side
 
 
 def fit_result(
@@ -589,10 +600,10 @@ def fit_result(
     """The retargeted local ``rotations`` / ``translations`` (T, J, ...) of ``obj``'s rig (`ArmatureRig` order),
     fitted to the rig: a loop when the evaluated ``content`` (same frames) loops (`close_loop`), and the IK
     controls placed so that the constraints agree with the written FK pose: each IK target bone at the end of its
-    chain as the rotations pose it, each pole bone where it was in the content relative to its chain
-    (`_chain_frame`). Mapped bones (``bones``: SMPL joint -> bone) are not moved, unless re-chained
-    (`retarget_rig`) and an IK target; ``ik=False`` leaves the IK constraints out (a rig keyed through its FK
-    controls, `rig_controls`). Also which bones need location keys, and why."""
+    chain as the rotations pose it, each pole bone where Blender's solver leaves that pose alone (`_pole_place`).
+    Mapped bones (``bones``: SMPL joint -> bone) are not moved, unless re-chained (`retarget_rig`) and an IK target;
+    ``ik=False`` leaves the IK constraints out (a rig keyed through its FK controls, `rig_controls`). Also which
+    bones need location keys, and why."""
     index = {name: j for j, name in enumerate(rig.bone_names)}
     model = rig.rig
     mapped = set(bones.values())
@@ -614,11 +625,10 @@ def fit_result(
             targets.append(control.target)
         if control.pole is not None and control.pole not in mapped:
             content_tip = content_positions[:, owner] + quaternion.qrot(content_world[:, owner], along_bone)
-            before = _chain_frame(content_positions[:, root], content_tip, content_world[:, root])
-            after = _chain_frame(positions[:, root], tip, world[:, root])
             pole = index[control.pole]
-            relative = np.einsum("tji,tj->ti", before, content_positions[:, pole] - content_positions[:, root])
-            pole_at = positions[:, root] + np.einsum("tij,tj->ti", after, relative)
+            pole_at = _pole_place(positions[:, root], tip, world[:, root], control.pole_angle_rad,
+                                  content_positions[:, pole] - content_positions[:, root],
+                                  _unit_rows(content_tip - content_positions[:, root]))  # fmt: skip
             _set_head(model, rotations, translations, pole, pole_at)
             poles.append(control.pole)
     keys = ControlKeys(list(rig.attached), list(dict.fromkeys(targets)), list(dict.fromkeys(poles)), skipped,

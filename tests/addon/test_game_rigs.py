@@ -117,16 +117,6 @@ CASE_IDS = [f"{v}-{c}{'-ik' if i else ''}{'-travel' if t else ''}" for v, c, i, 
 TOE_AT_FRAMES_LIMIT_M = {"legacy": 0.01, "canonical": 0.015}
 
 
-# Legs driven by IK constraints: the IK targets land on the written ankles (within 0.05 mm), but the poles, kept
-# where they were about each chain in the content, let the solver bend a knee in another plane than the written one
-# where the result's stride differs from the content's. Measured on the in-place Female_Dress walk (treadmill
-# travel): the solved knee up to 3.2 cm from the written one with the SDEdit start, 6.1 cm with the inversion start
-# (whose legs keep more of the content's own), which moves the SMPL-22 reading's ankle and toe, relative to its hip,
-# by up to 0.9 and 1.6 cm. Placing the pole in the written chain's bend plane instead made it worse (9.5 cm).
-IK_KNEE_LIMIT_M = 0.07
-IK_ANKLE_FROM_HIP_LIMIT_M = 0.02
-
-
 @pytest.mark.blender
 @pytest.mark.parametrize(("version", "character", "ik", "travel"), CASES, ids=CASE_IDS)
 def test_quaternius_walk_takes_a_style(
@@ -158,10 +148,8 @@ def test_quaternius_walk_takes_a_style(
     # The feet stay on the shins, and the legs are the pipeline's (away from the eased loop seam).
     assert out["foot_on_shin_gap_m"] <= out["content_foot_on_shin_gap_m"] + 0.001
     at_frames = out["at_frames"]
-    assert at_frames["ankle_from_hip_error_m"] < (IK_ANKLE_FROM_HIP_LIMIT_M if ik else 0.01), at_frames
-    toe_limit = max(IK_ANKLE_FROM_HIP_LIMIT_M, TOE_AT_FRAMES_LIMIT_M[out["skeleton"]]) if ik else TOE_AT_FRAMES_LIMIT_M[
-        out["skeleton"]]  # fmt: skip
-    assert at_frames["foot_from_hip_error_m"] < toe_limit, at_frames
+    assert at_frames["ankle_from_hip_error_m"] < 0.01, at_frames
+    assert at_frames["foot_from_hip_error_m"] < TOE_AT_FRAMES_LIMIT_M[out["skeleton"]], at_frames
     # ... and that says something: the content's legs are far from the result's.
     assert at_frames["content_vs_produced_ankle_from_hip_m"] > 10 * max(at_frames["ankle_from_hip_error_m"], 0.01)
     assert out["untouched_frames"][0] >= out["untouched_frames"][1] // 3
@@ -182,9 +170,9 @@ def test_quaternius_walk_takes_a_style(
         assert "IK controls Foot.L, Foot.R, PoleTarget.L, PoleTarget.R keyed to match" in out["controls"]
         assert out["ik_constraints_kept"]
         assert out["ik_vs_fk_ankle_m"] < 0.005, out["ik_vs_fk_ankle_m"]
-        # the poles keep their place about the chains as in the content: where the result's stride differs, the
-        # solved knee leaves the written one (see IK_KNEE_LIMIT_M)
-        assert out["ik_vs_fk_knee_m"] < IK_KNEE_LIMIT_M, out["ik_vs_fk_knee_m"]
+        # each pole where Blender's solver leaves the written chain alone: the solved knee is the written one (0.05 mm
+        # measured; keeping the poles about the chains as they were in the content left it up to 6 cm off)
+        assert out["ik_vs_fk_knee_m"] < 0.001, out["ik_vs_fk_knee_m"]
     assert out["live_result"] == ["FINISHED"] and out["live_same_action"]
     assert out["live_foot_on_shin_gap_m"] <= out["content_foot_on_shin_gap_m"] + 0.001
 
