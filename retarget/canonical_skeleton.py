@@ -12,7 +12,10 @@ from joint centre to joint centre on every rig, so its direction is the motion, 
 spread legs, or the few degrees by which a rest differs between the left and right side (measured: 9 degrees on
 the Bandai Namco right leg) must not stay in the motion as a constant offset. The other segments (hips, spine,
 collars, feet, head) keep their rest directions unless they are grossly off (`GROSS_CORRECTION_MIN_DEGREES`):
-there, small deviations are the rig's joint-placement conventions (where its toe or hip joints sit).
+there, small deviations are the rig's joint-placement conventions (where its toe or hip joints sit). The pelvis is
+judged grossly off only when its hips and spine are, without its root joint (`_pelvis_turn_deg`): a game rig's root
+joint in front of the hips at their height (Quaternius) is a placement, and turning the pelvis for it tilted every
+motion of the rig.
 """
 
 from __future__ import annotations
@@ -249,6 +252,20 @@ def _rest_reference(rig: Rig, indices: np.ndarray, correct: bool) -> RigReferenc
     return dataclasses.replace(_REST_REFERENCES[key], corrections=dict(_REST_REFERENCES[key].corrections))
 
 
+def _pelvis_turn_deg(joints: np.ndarray, indices: np.ndarray) -> float:
+    """How far (degrees) the hips and spine of a reference pose (SMPL joints (22, 3)) stand from SMPL-22's, judged
+    without the root joint: the hips' across vector and the hip midpoint -> spine1 (infinite when a joint is not
+    mapped). A rig may put its root joint elsewhere (in front of the hips, at their height: Quaternius); that is a
+    placement, not a turn of the pelvis."""
+    if (indices[[1, 2, 3]] < 0).any():
+        return float("inf")
+    vectors = np.stack([joints[1] - joints[2], joints[3] - joints[[1, 2]].mean(axis=0)])
+    targets = np.stack([CANONICAL_REST_M[1] - CANONICAL_REST_M[2],
+                        CANONICAL_REST_M[3] - CANONICAL_REST_M[[1, 2]].mean(axis=0)])  # fmt: skip
+    turn = _wahba(vectors[None], targets[None])[0]
+    return float(np.degrees(2.0 * np.arccos(np.clip(abs(turn[0]), 0.0, 1.0))))
+
+
 def _reference(
     rig: Rig, indices: np.ndarray, positions: np.ndarray, rotations: np.ndarray | None, correct: bool
 ) -> RigReference:
@@ -288,6 +305,8 @@ def _reference(
             if valid.sum() >= 2 and _spans_plane(ref[valid]):
                 turn = _wahba(ref[valid][None], CANONICAL_OFFSETS_M[children][valid][None])[0]
                 angle = float(np.degrees(2.0 * np.arccos(np.clip(abs(turn[0]), 0.0, 1.0))))
+                if a == 0:  # a root joint placed off the hips' line is no gross turn of the pelvis
+                    angle = min(angle, _pelvis_turn_deg(joints, indices))
                 key = f"{smpl22.JOINT_NAMES[a]} segment"
             elif valid.any():
                 k = int(np.argmax(lengths))

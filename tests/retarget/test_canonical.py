@@ -217,6 +217,17 @@ def test_a_pose_is_detected_and_corrected() -> None:
     assert rest_pose_report(plain, joint_map_of(plain)).kind == "T-pose"
 
 
+def test_a_root_joint_off_the_hips_line_does_not_tilt_the_pelvis() -> None:
+    """A game rig's root joint in front of its hips at their height, its spine starting there too (Quaternius:
+    ``Body`` and ``Abdomen``): judged from the root joint the pelvis is 50 degrees off, but its hips and spine stand
+    as SMPL-22's, so its rest is read as the canonical rest, not as a pelvis turned onto its root's placement."""
+    rig = build_rig(canonical_world(pelvis=[0.0, -0.0935, 0.025], spine1=[0.0, -0.183, 0.016]), smpl_parents())
+    pos, world_rotations = rig.forward_kinematics(rig.rest_rotations[None], rig.rest_offsets[None])
+    out = to_canonical_smpl22(pos, world_rotations, rig, joint_map_of(rig), fps=20)[0]
+    np.testing.assert_allclose(out - out[:1], CANONICAL_REST_M, atol=1e-6)
+    assert "pelvis segment" not in rest_pose_report(rig, joint_map_of(rig)).corrected
+
+
 def turned_about(world: dict[str, np.ndarray], pivot: str, joints: tuple[str, ...], axis: list[float],
                  degrees: float) -> dict[str, np.ndarray]:
     """``world`` with ``joints`` turned about joint ``pivot`` by ``degrees`` about ``axis``."""
