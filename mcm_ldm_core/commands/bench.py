@@ -263,7 +263,7 @@ def sampling_peak(model: ModelFolder, backends: dict[str, Backend], latency: Lat
     defaults = SamplingOptions.defaults(model.config)
     windows = len(window_starts(CONTENT_FRAMES - 1, model.config.window))
     rows = windows * (1 if model.config.denoiser.guidance_input else 2)
-    steps = steps_to_run(LATENCY_STEPS[0], defaults.strength)
+    steps = steps_to_run(LATENCY_STEPS[0], defaults.strength) * (2 if defaults.start == "inversion" else 1)  # calls
     figures = {}
     for label, backend in backends.items():
         if not label.startswith("onnx"):
@@ -317,7 +317,7 @@ def run_bench(args: argparse.Namespace) -> int:
     labels, batches = _parse_args(args, model)
     defaults = SamplingOptions.defaults(model.config)
     settings = {"content_frames": CONTENT_FRAMES, "guidance": defaults.guidance, "strength": defaults.strength,
-                "repeats": args.repeats,
+                "start": defaults.start, "repeats": args.repeats,
                 "warmup": args.warmup, "threads": args.threads, "throughput_steps": args.throughput_steps}  # fmt: skip
     import onnxruntime
 
@@ -356,8 +356,8 @@ def format_report(report: dict) -> str:
     settings, machine = report["settings"], report["machine"]
     columns = (*STAGES, "e2e", "cpu")
     lines = [
-        f"{settings['content_frames']}-frame content, guidance {settings['guidance']}, medians of "
-        f"{settings['repeats']} runs; load average {machine['load_average_before']:.2f} before, "
+        f"{settings['content_frames']}-frame content, guidance {settings['guidance']}, {settings['start']} start, "
+        f"medians of {settings['repeats']} runs; load average {machine['load_average_before']:.2f} before, "
         f"{machine['load_average_after']:.2f} after, {machine['cpus']} CPUs",
         f"{'backend':14s} {'steps':>5s} " + " ".join(f"{c + ' s':>13s}" for c in columns),
     ]

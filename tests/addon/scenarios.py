@@ -384,9 +384,9 @@ def scenario_panel(out: dict, content: str) -> None:
     from mcm_ldm_core.options import SamplingOptions
 
     defaults = SamplingOptions.defaults(ModelFolder.load(None).config)  # the shipped model's
-    out["model_defaults"] = [defaults.guidance, defaults.steps, defaults.strength, defaults.seed, defaults.trajectory,
-                             defaults.foot_lock]  # fmt: skip
-    sampling = ("guidance", "steps", "strength", "seed", "trajectory", "foot_lock")
+    out["model_defaults"] = [defaults.guidance, defaults.steps, defaults.strength, defaults.start, defaults.seed,
+                             defaults.trajectory, defaults.foot_lock]  # fmt: skip
+    sampling = ("guidance", "steps", "strength", "start", "seed", "trajectory", "foot_lock")
     out["panel_defaults"] = [settings.bl_rna.properties[name].default for name in sampling]
     operator = bpy.ops.mcm_ldm.transfer_style.get_rna_type()
     out["operator_defaults"] = [operator.properties[name].default for name in sampling]

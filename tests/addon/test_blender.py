@@ -141,7 +141,7 @@ def test_panel_settings_and_mapping_presets(blender_python: str, clip_paths: dic
     assert out["style_sources"] == ["ACTION", "PRESET", "MIX"]
     assert "elderly" in out["presets"]
     for prop in ("content_object", "content_action", "style_source", "style_action", "guidance", "live", "strength",
-                 "steps", "seed", "backend", "trajectory", "foot_lock", "output_name", "mcm_ldm_rest_source"):
+                 "start", "steps", "seed", "backend", "trajectory", "foot_lock", "output_name", "mcm_ldm_rest_source"):
         assert f"prop:{prop}" in out["drawn_auto"], prop
     assert "label:Detected: bandai_namco" in out["drawn_auto"]
     assert "operator:mcm_ldm.transfer_style" in out["drawn_auto"]
