@@ -568,10 +568,6 @@ def _set_head(rig: Rig, rotations: np.ndarray, translations: np.ndarray, j: int,
     translations[:, j] = quaternion.qrot(quaternion.qinv(world[:, parent]), target - positions[:, parent])
 
 
-def _unit_rows(vectors: np.ndarray) -> np.ndarray:
-    return vectors / np.maximum(np.linalg.norm(vectors, axis=-1, keepdims=True), 1e-12)
-
-
 def _pole_place(root_head: np.ndarray, tip: np.ndarray, root_rotation: np.ndarray, pole_angle_rad: float,
                 content_offset: np.ndarray, content_along: np.ndarray) -> np.ndarray:  # fmt: skip
     """Where an IK pole (T, 3) leaves a chain posed as it is: Blender's solver turns the chain about root -> tip
@@ -579,10 +575,10 @@ def _pole_place(root_head: np.ndarray, tip: np.ndarray, root_rotation: np.ndarra
     root -> tip, points at the pole, so a pole on that line leaves the pose alone. It keeps its distance along and
     off the chain as in the content (``content_offset``: pole - root there, ``content_along``: the content's unit
     root -> tip)."""
-    along = _unit_rows(tip - root_head)
+    along = quaternion.unit(tip - root_head)
     up = (np.cos(pole_angle_rad) * quaternion.qrot(root_rotation, np.array([1.0, 0.0, 0.0]))
           + np.sin(pole_angle_rad) * quaternion.qrot(root_rotation, np.array([0.0, 0.0, 1.0])))  # fmt: skip
-    side = _unit_rows(up - np.sum(up * along, axis=-1, keepdims=True) * along)
+    side = quaternion.unit(up - np.sum(up * along, axis=-1, keepdims=True) * along)
     on_line = np.sum(content_offset * content_along, axis=-1, keepdims=True)
     off_line = np.linalg.norm(content_offset - on_line * content_along, axis=-1, keepdims=True)
     return root_head + on_line * along + off_line * side
@@ -628,7 +624,7 @@ def fit_result(
             pole = index[control.pole]
             pole_at = _pole_place(positions[:, root], tip, world[:, root], control.pole_angle_rad,
                                   content_positions[:, pole] - content_positions[:, root],
-                                  _unit_rows(content_tip - content_positions[:, root]))  # fmt: skip
+                                  quaternion.unit(content_tip - content_positions[:, root]))  # fmt: skip
             _set_head(model, rotations, translations, pole, pole_at)
             poles.append(control.pole)
     keys = ControlKeys(list(rig.attached), list(dict.fromkeys(targets)), list(dict.fromkeys(poles)), skipped,

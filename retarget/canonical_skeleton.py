@@ -262,7 +262,11 @@ def _pelvis_turn_deg(joints: np.ndarray, indices: np.ndarray) -> float:
     vectors = np.stack([joints[1] - joints[2], joints[3] - joints[[1, 2]].mean(axis=0)])
     targets = np.stack([CANONICAL_REST_M[1] - CANONICAL_REST_M[2],
                         CANONICAL_REST_M[3] - CANONICAL_REST_M[[1, 2]].mean(axis=0)])  # fmt: skip
-    turn = _wahba(vectors[None], targets[None])[0]
+    return _turn_deg(_wahba(vectors[None], targets[None])[0])
+
+
+def _turn_deg(turn: np.ndarray) -> float:
+    """The angle (degrees) of a unit quaternion's turn."""
     return float(np.degrees(2.0 * np.arccos(np.clip(abs(turn[0]), 0.0, 1.0))))
 
 
@@ -304,7 +308,7 @@ def _reference(
             valid = lengths > _EPS
             if valid.sum() >= 2 and _spans_plane(ref[valid]):
                 turn = _wahba(ref[valid][None], CANONICAL_OFFSETS_M[children][valid][None])[0]
-                angle = float(np.degrees(2.0 * np.arccos(np.clip(abs(turn[0]), 0.0, 1.0))))
+                angle = _turn_deg(turn)
                 if a == 0:  # a root joint placed off the hips' line is no gross turn of the pelvis
                     angle = min(angle, _pelvis_turn_deg(joints, indices))
                 key = f"{smpl22.JOINT_NAMES[a]} segment"

@@ -13,11 +13,12 @@ data folder, converted onto SMPL-22 in the model's retargeting convention (CMU m
 and on a Reallusion CC rig): only their held-out subjects (`data.MOTION_VALIDATION_SUBJECTS`), which the data set
 keeps out of training. Clips are taken in name order, spread over the files, at most ``per_family`` of each.
 
-Cross-rig consistency: one motion read from two rigs (a Rigify clip and its CMU-31 source, a Quaternius action on
-two characters) should land on the same SMPL-22 motion and be styled the same way.
 The Blender families (`BLENDER_FAMILIES`: Quaternius FBX characters, CMU motion baked onto Rigify's metarig by
 Blender's constraints) need Blender to read: ``scripts/export_blender_families.py`` reads them with the add-on and
 writes their SMPL-22 joints to a folder (`blender_family_clips` reads it); without that folder they are left out.
+
+Cross-rig consistency: one motion read from two rigs (a Rigify clip and its CMU-31 source, a Quaternius action on
+two characters) should land on the same SMPL-22 motion and be styled the same way.
 """
 
 from __future__ import annotations
