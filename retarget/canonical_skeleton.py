@@ -11,8 +11,12 @@ Its limbs (thighs, shins, upper arms, forearms) are always turned onto the T-pos
 from joint centre to joint centre on every rig, so its direction is the motion, and an A-pose, arms down, bent or
 spread legs, or the few degrees by which a rest differs between the left and right side (measured: 9 degrees on
 the Bandai Namco right leg) must not stay in the motion as a constant offset. The other segments (hips, spine,
-collars, feet, head) keep their rest directions unless they are grossly off (`GROSS_CORRECTION_MIN_DEGREES`):
-there, small deviations are the rig's joint-placement conventions (where its toe or hip joints sit). The pelvis is
+collars, feet, head) keep their rest directions unless they are grossly off (`GROSS_CORRECTION_MIN_DEGREES`; the
+neck's own, `NECK_GROSS_CORRECTION_MIN_DEGREES`): there, small deviations are the rig's joint-placement conventions
+(where its toe or hip joints sit). Turning a single bone turns what hangs from it, which is then judged in its
+turn, except a segment with no shape to judge (CMU's chest: zero offsets to its neck and collars): a spine link
+turned onto the canonical one moves it without turning it, so CMU's chest stands as its rig bone does (it used to
+lean back by the link's 60 degrees in every CMU clip). The pelvis is
 judged grossly off only when its hips and spine are, without its root joint (`_pelvis_turn_deg`): a game rig's root
 joint in front of the hips at their height (Quaternius) is a placement, and turning the pelvis for it tilted every
 motion of the rig.
@@ -77,6 +81,10 @@ LEGS_STRAIGHT_MAX_DEGREES = 15.0  # a rest whose thighs are this close to straig
 # Any segment (torso clusters, collars, feet, head too) further than this from the canonical rest is turned onto
 # it first: rests that are no pose at all (BVH rests of rigs whose bones lie along their local axes: Bandai, CC).
 GROSS_CORRECTION_MIN_DEGREES = 45.0
+# The neck's (neck -> head): the canonical head joint sits at the skull's centre, 55 degrees forward of the neck's
+# vertical, while rigs start their head bone on top of the neck (CMU's and CC's rests: 55-57 degrees off). A rest
+# whose head points sideways or back is no pose.
+NECK_GROSS_CORRECTION_MIN_DEGREES = 80.0
 A_POSE_MIN_DEGREES = 15.0  # arms further below horizontal than this: an A-pose (or arms down)
 
 CHILDREN: tuple[tuple[int, ...], ...] = tuple(
@@ -265,6 +273,22 @@ def _pelvis_turn_deg(joints: np.ndarray, indices: np.ndarray) -> float:
     return _turn_deg(_wahba(vectors[None], targets[None])[0])
 
 
+def _gross_threshold_deg(segment: int) -> float:
+    """How far (degrees) a segment that is not a limb must stand from the canonical rest to be turned onto it."""
+    if segment == smpl22.JOINT_NAMES.index("neck"):
+        return NECK_GROSS_CORRECTION_MIN_DEGREES
+    return GROSS_CORRECTION_MIN_DEGREES
+
+
+def _shapeless(joints: np.ndarray, segment: int, indices: np.ndarray) -> bool:
+    """Whether a segment of a reference pose (SMPL joints (22, 3)) has children but no offset to any of them (CMU's
+    chest: its neck and collars start on it), on a mapped joint: its rest orientation is its rig bone's alone, with
+    nothing to judge it by, so a turn of the bone below it must not turn it."""
+    children = list(CHILDREN[segment])
+    offsets = np.linalg.norm(joints[children] - joints[segment], axis=-1)
+    return bool(children) and indices[segment] >= 0 and bool((offsets <= _EPS).all())
+
+
 def _turn_deg(turn: np.ndarray) -> float:
     """The angle (degrees) of a unit quaternion's turn."""
     return float(np.degrees(2.0 * np.arccos(np.clip(abs(turn[0]), 0.0, 1.0))))
@@ -296,7 +320,7 @@ def _reference(
         # past the pose threshold, every other segment past the gross one (a rest with bones along their local
         # axes is no pose at all).
         limbs = {smpl22.PARENTS[b]: b for b in CORRECTED_BONES}
-        passes = [(a, LIMB_CORRECTION_MIN_DEGREES, limbs[a]) if a in limbs else (a, GROSS_CORRECTION_MIN_DEGREES)
+        passes = [(a, LIMB_CORRECTION_MIN_DEGREES, limbs[a]) if a in limbs else (a, _gross_threshold_deg(a))
                   for level in smpl22._DEPTH_LEVELS for a in (int(j) for j in level) if CHILDREN[a]]  # fmt: skip
         for a, threshold, *only in passes:
             a = int(a)
@@ -322,6 +346,8 @@ def _reference(
             if angle > threshold:
                 if indices[a] >= 0:
                     turn_subtree(int(indices[a]), turn)
+                    if not only and len(children) == 1 and _shapeless(joints, children[0], indices):
+                        turn_subtree(int(indices[children[0]]), quaternion.qinv(turn))  # moved, not turned
                 else:  # a synthesised joint (spine3 between chest and neck): turn its children's rig subtrees
                     pivot = joints[a].copy()
                     for c in children:

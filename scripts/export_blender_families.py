@@ -12,9 +12,10 @@ evaluation's cross-rig consistency).
   Blender's importer; `../shared/data/quaternius-cc0.tar.xz`). No character or action is in the training data.
 - ``rigify``: the held-out CMU-31 subject's clips (`data.MOTION_VALIDATION_SUBJECTS`), imported with Blender's BVH
   importer and put onto Rigify's human metarig by Blender's own constraints, baked (``tests/addon/constraint_bake``):
-  a rig of Rigify's names, rest and proportions, its motion made without our writer. Each metarig bone is aimed
-  along its segment of the source (`constraint_bake.direction_points`; a zero offset such as CMU's ``Hips`` to
-  ``LowerBack`` is skipped), so the two rigs' proportions do not bend the motion.
+  a rig of Rigify's names, rest and proportions, its motion made without our writer. As a retarget matches two
+  rigs (`constraint_bake.direction_points`): each metarig limb is aimed along its segment of the source, and every
+  other bone turns as the source's bone of its joint turns from its rest, so neither the two rigs' proportions nor
+  their joint placements (CMU's zero offsets, the metarig's collars and neck) bend the motion.
 """
 
 from __future__ import annotations
@@ -123,13 +124,15 @@ def export_rigify(out: Path) -> list[str]:
         source = bpy.context.object
         points = source_points(mapping_store.joint_map_for(source, rig_io.armature_rig(source, bpy.context.scene))
                                .bones, source)  # fmt: skip
-        # The source scaled to the metarig's leg (hip over toes in the rests): the hips are located, every mapped bone
-        # aimed along its segment of the source (`direction_points`), whatever the two rigs' proportions.
-        source.scale = [_leg_height(metarig, {j: (b, 0.0) for j, b in metarig_map.bones.items()})
+        # The source scaled to the metarig's leg (hip over toes in the rests): the hips are located, the limbs aimed
+        # along their segments of the source, the other bones turned with the source's (`direction_points`).
+        metarig_points = {joint: (bone, 0.0) for joint, bone in metarig_map.bones.items()}
+        source.scale = [_leg_height(metarig, metarig_points)
                         / _leg_height(source, points)] * 3  # fmt: skip
         bpy.context.view_layer.update()
+        aims, turns, between = direction_points(source, points, metarig, metarig_points)
         constrain(metarig, {joint: [bone] for joint, bone in metarig_map.bones.items()}, source, points,
-                  locate_every_joint=False, aims=direction_points(source, points, list(metarig_map.bones)))  # fmt: skip
+                  locate_every_joint=False, aims=aims, turns=turns, between=between)  # fmt: skip
         start, end = (int(frame) for frame in source.animation_data.action.frame_range)
         action = bake(metarig, start, min(end, start + int(MAX_CLIP_SECONDS * RIGIFY_FPS)), f"rigify_{path.stem}")
         failed = _save(out, "rigify", f"rigify_{path.stem}", metarig, action)

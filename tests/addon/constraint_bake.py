@@ -6,7 +6,9 @@ Each target bone that stands for an SMPL-22 joint follows the source's point of 
 the point of the joint it leads to (`AIM`), Copy Location puts its head on its joint (the root only, or every bone
 for a target built on the source's own joints), and Locked Track turns the bones with several children (the
 pelvis, the upper chest: `TURN`) about their own axis towards a joint on their left (hip, shoulder: off the
-bone's axis on every rig; a collar can start on it).
+bone's axis on every rig; a collar can start on it). A target of other joint placements and rest (Rigify's metarig
+under a CMU skeleton) takes its aim and turn points from `direction_points` instead: limbs by direction, every other
+bone by its turn from the rest.
 """
 
 from __future__ import annotations
@@ -21,6 +23,7 @@ AIM = {
         ("ankle", "foot"))},
 }  # fmt: skip
 TURN = {"pelvis": "left_hip", "spine3": "left_shoulder"}  # joint -> a joint off its axis that fixes its turn
+LIMBS = tuple(f"{s}_{j}" for s in ("left", "right") for j in ("hip", "knee", "shoulder", "elbow"))  # limb bones' joints
 
 ZERO_OFFSET = 1e-5  # armature units: two rest points closer than this are one point
 FAR = 1000.0  # a direction's aim point (`direction_points`), in lengths of its segment beyond the aimed joint
@@ -51,13 +54,18 @@ def axis_towards(bone, location) -> str:
 
 
 def constrain(target, target_bones: dict[str, list[str]], source, points: dict[str, Point], *,
-              locate_every_joint: bool, aims: dict[str, Point] | None = None) -> None:  # fmt: skip
+              locate_every_joint: bool, aims: dict[str, Point] | None = None,
+              turns: dict[str, Point] | None = None, between: dict[str, Point] | None = None) -> None:  # fmt: skip
     """Constraints on ``target``'s bones following ``source``: ``target_bones`` maps an SMPL joint to the bones
     standing for it, in chain order (a limb bone and its twist bone: each aims at the next joint, the first is
-    located when asked). ``aims``: the point each joint's bones aim at (default: the point of its `aim_joint`; a
-    target of other proportions takes `direction_points`)."""
+    located when asked). ``aims``: the point each joint's bones aim at (default: the point of its `aim_joint`);
+    ``turns``: the point each `TURN` joint's bones turn towards (default: the point of its `TURN` joint);
+    ``between``: target bones that stand for no joint (a neck of two bones) -> the point each aims at. A target of
+    other proportions takes all three from `direction_points`."""
     if aims is None:
         aims = {joint: points[aim] for joint in target_bones if (aim := aim_joint(joint, source, points))}
+    if turns is None:
+        turns = {joint: points[towards] for joint, towards in TURN.items() if towards in points}
     for joint, bones in target_bones.items():
         for k, name in enumerate(bones):
             pose_bone = target.pose.bones[name]
@@ -67,11 +75,14 @@ def constrain(target, target_bones: dict[str, list[str]], source, points: dict[s
             if joint in aims:
                 track = pose_bone.constraints.new("DAMPED_TRACK")
                 track.target, (track.subtarget, track.head_tail) = source, aims[joint]
-            if joint in TURN and TURN[joint] in points:
+            if joint in turns:
                 turn = pose_bone.constraints.new("LOCKED_TRACK")
-                turn.target, (turn.subtarget, turn.head_tail) = source, points[TURN[joint]]
+                turn.target, (turn.subtarget, turn.head_tail) = source, turns[joint]
                 turn.lock_axis = "LOCK_Y"
-                turn.track_axis = axis_towards(target.data.bones[name], _location(target, source, points[TURN[joint]]))
+                turn.track_axis = axis_towards(target.data.bones[name], _location(target, source, turns[joint]))
+    for name, point in (between or {}).items():
+        track = target.pose.bones[name].constraints.new("DAMPED_TRACK")
+        track.target, (track.subtarget, track.head_tail) = source, point
 
 
 def aim_joint(joint: str, source, points: dict[str, Point]) -> str | None:
@@ -87,26 +98,86 @@ def aim_joint(joint: str, source, points: dict[str, Point]) -> str | None:
     return None
 
 
-def direction_points(source, points: dict[str, Point], joints: list[str]) -> dict[str, Point]:
-    """Aim points for a target whose proportions are not the source's: for each of ``joints`` with an `aim_joint`,
-    a helper bone added to ``source`` along the segment from the joint's point to that joint's, reaching `FAR`
-    times the segment's length beyond it and carried by the bone that carries the aimed point. A bone aimed at
-    its tail takes the segment's direction wherever its own head is (an aim at the point itself does not, once a
-    parent of other length has moved the head). Returns joint -> (helper bone, 1.0)."""
+def direction_points(source, points: dict[str, Point], target, target_points: dict[str, Point]
+                     ) -> tuple[dict[str, Point], dict[str, Point], dict[str, Point]]:  # fmt: skip
+    """`constrain`'s ``aims``, ``turns`` and ``between`` for a target whose proportions, joint placements and rest
+    pose are not the source's (``target_points``: the target's point of each SMPL joint): the way a retarget matches
+    two rigs, limbs by direction and every other bone by its turn from the rest. Each point is the tail of a helper
+    bone added to ``source``; a bone aimed at it takes the helper's direction wherever its own head is (an aim at a
+    joint's point does not, once a parent of other length has moved the head). Returns (joint -> aim point,
+    joint -> turn point, target bone -> aim point).
+
+    - A limb (`LIMBS`: thigh, shin, upper arm, forearm) aims along its segment of the source: a limb runs from joint
+      centre to joint centre on every rig, so its direction is the motion, whatever the rests (CMU's arms hang down,
+      the metarig's are raised).
+    - Every other bone (pelvis, spine, chest, neck, collars, feet) turns as the source's bone of its joint turns from
+      its rest: it aims along its own rest axis and turns its X axis (Locked Track) along its rest X, both helpers
+      carried by that source bone. Their rest directions are each rig's joint placements (where the spine joints,
+      the collars' heads, the head joint sit), which a direction would carry into the motion as a pose: CMU's
+      zero offsets (``Hips`` to ``LowerBack``, ``Chest2`` to ``LowerNeck``) give no direction at all.
+    - Bones of the target between two mapped ones (the metarig's second neck bone) follow the source's bone in the
+      same place of its chain the same way, where the two chains have as many bones.
+    """
     import bpy
 
-    aims = {joint: aim for joint in joints if (aim := aim_joint(joint, source, points))}
+    to_source = np.array(source.matrix_world.inverted() @ target.matrix_world)[:3, :3]
+    shared = points.keys() & target_points.keys()
+
+    def along_target_rest(joint: str, axis: str):
+        """A helper from the source's point of ``joint`` along an axis ("x", "y") of the target's bone of ``joint``
+        at rest, carried by the source's bone of ``joint``."""
+        rest_matrix = np.array(target.data.bones[target_points[joint][0]].matrix_local)[:3, :3]
+        rest = to_source @ rest_matrix[:, "xy".index(axis)]
+        start = point_location(source, points[joint])
+        return start, start + type(start)(rest.tolist()), points[joint][0]
+
+    # helper bone -> (start, end, carrier: the source bone that carries it, None for the parent of the bone of the
+    # aimed point, that point's joint)
+    helpers = {}
+    for joint, aim in AIM.items():
+        if {joint, aim} <= shared:
+            start, end = point_location(source, points[joint]), point_location(source, points[aim])
+            if joint in LIMBS and (end - start).length > ZERO_OFFSET:
+                helpers[f"aim:{joint}"] = (start, end, points[aim][0] if points[aim][1] > 0 else None, aim)
+            else:
+                helpers[f"aim:{joint}"] = (*along_target_rest(joint, "y"), aim)
+    for joint in sorted(shared - set(LIMBS)):
+        if joint in AIM:
+            helpers[f"turn:{joint}"] = (*along_target_rest(joint, "x"), None)
+    for joint, aim in AIM.items():
+        if {joint, aim} <= shared and joint not in LIMBS:
+            inner = _chain_between(target, target_points[joint][0], target_points[aim][0])
+            counterparts = _chain_between(source, points[joint][0], points[aim][0])
+            for bone, pair in zip(inner, counterparts) if len(inner) == len(counterparts) else ():
+                rest_bone = target.data.bones[bone]
+                rest = to_source @ np.array(rest_bone.tail_local - rest_bone.head_local)
+                start = source.data.bones[pair].head_local.copy()
+                helpers[f"between:{bone}"] = (start, start + type(start)(rest.tolist()), pair, aim)
     bpy.context.view_layer.objects.active = source
     bpy.ops.object.mode_set(mode="EDIT")
-    for joint, aim in aims.items():
-        start, end = point_location(source, points[joint]), point_location(source, points[aim])
-        bone, head_tail = points[aim]
-        helper = source.data.edit_bones.new(f"aim:{joint}")
+    for name, (start, end, carrier_name, towards) in helpers.items():
+        helper = source.data.edit_bones.new(name)
         helper.head, helper.tail = end, end + FAR * (end - start)
-        carrier = source.data.edit_bones[bone]
-        helper.parent = carrier if head_tail > 0 or carrier.parent is None else carrier.parent
+        if carrier_name is None:  # the aimed point is a bone's head: the bone's parent carries it
+            carrier = source.data.edit_bones[points[towards][0]]
+            helper.parent = carrier.parent or carrier
+        else:
+            helper.parent = source.data.edit_bones[carrier_name]
     bpy.ops.object.mode_set(mode="OBJECT")
-    return {joint: (f"aim:{joint}", 1.0) for joint in aims}
+    aims = {name[len("aim:"):]: (name, 1.0) for name in helpers if name.startswith("aim:")}
+    turns = {name[len("turn:"):]: (name, 1.0) for name in helpers if name.startswith("turn:")}
+    between = {name[len("between:"):]: (name, 1.0) for name in helpers if name.startswith("between:")}
+    return aims, turns, between
+
+
+def _chain_between(obj, upper: str, lower: str) -> list[str]:
+    """The bones of ``obj`` strictly between bone ``upper`` and its descendant ``lower``, top down (none when
+    ``lower`` is not below ``upper``)."""
+    chain, bone = [], obj.data.bones[lower].parent
+    while bone is not None and bone.name != upper:
+        chain.append(bone.name)
+        bone = bone.parent
+    return chain[::-1] if bone is not None else []
 
 
 def _location(target, source, point: Point):

@@ -228,6 +228,29 @@ def test_a_root_joint_off_the_hips_line_does_not_tilt_the_pelvis() -> None:
     assert "pelvis segment" not in rest_pose_report(rig, joint_map_of(rig)).corrected
 
 
+def test_a_corrected_spine_link_does_not_tilt_the_chest_above_it() -> None:
+    """CMU's rest: a vertical spine2 -> spine3 link (the canonical one leans 59 degrees forward, so it is turned onto
+    it) under a chest whose neck and collars start on spine3 (zero offsets: a cluster with no shape to fit). Turning
+    the link must not turn the chest: the rest is read with the chest, neck and collars upright as the canonical
+    rest's, not leaning back by the link's turn (they did by 60 degrees: every CMU clip leant back)."""
+    world = canonical_world()
+    link = np.linalg.norm(world["spine3"] - world["spine2"])
+    shift = world["spine2"] + [0.0, link, 0.0] - world["spine3"]
+    upper = ["spine3", "neck", "head"] + [f"{s}_{j}" for s in ("left", "right") for j in ("collar", "shoulder", "elbow",
+                                                                                            "wrist")]  # fmt: skip
+    for name in upper:
+        world[name] = world[name] + shift
+    for name in ("neck", "left_collar", "right_collar"):
+        world[name] = world["spine3"].copy()
+    rig = build_rig(world, smpl_parents())
+    pos, world_rotations = rig.forward_kinematics(rig.rest_rotations[None], rig.rest_offsets[None])
+    out = to_canonical_smpl22(pos, world_rotations, rig, joint_map_of(rig), fps=20)[0]
+    for joint in (12, 13, 14):  # the chest's bones, turned by the chest's rotation
+        bone = quaternion.unit(out[joint] - out[9])
+        assert np.degrees(np.arccos(np.clip(bone @ CANONICAL_DIRECTIONS[joint], -1, 1))) < 0.5
+    assert "spine2->spine3" in rest_pose_report(rig, joint_map_of(rig)).corrected
+
+
 def turned_about(world: dict[str, np.ndarray], pivot: str, joints: tuple[str, ...], axis: list[float],
                  degrees: float) -> dict[str, np.ndarray]:
     """``world`` with ``joints`` turned about joint ``pivot`` by ``degrees`` about ``axis``."""
