@@ -93,49 +93,16 @@ def export_quaternius(out: Path, characters: int) -> dict[str, list[str]]:
     return written
 
 
-def _leg_height(obj, points: dict) -> float:
-    """Height (rest, armature space, Z up) of the left hip over the left toes."""
-    from constraint_bake import point_location
-
-    return float(point_location(obj, points["left_hip"]).z - point_location(obj, points["left_foot"]).z)
-
-
 def export_rigify(out: Path) -> list[str]:
-    import bpy
-
-    from addon import mapping_store, rig_io
-    from constraint_bake import bake, constrain, direction_points, source_points
-    from retarget.mapping import detect_mapping
+    from constraint_bake import bake_onto_metarig
 
     sources = [p for f, p in find_motion_clips(DATA_DIR, default_cache_dir() / "raw")
                if f == RIGIFY_SOURCE_FAMILY and motion_split(f, p) == "val"]  # fmt: skip
     written = []
     for path in sources:
-        _fresh_scene()
-        bpy.ops.preferences.addon_enable(module="rigify")
-        bpy.ops.object.armature_human_metarig_add()
-        metarig = bpy.context.object
-        bones = [bone.name for bone in metarig.data.bones]
-        parents = [bones.index(b.parent.name) if b.parent else -1 for b in metarig.data.bones]
-        metarig_map = detect_mapping(bones, parents)
-        scene = bpy.context.scene
-        scene.render.fps, scene.render.fps_base = RIGIFY_FPS, 1.0
-        bpy.ops.import_anim.bvh(filepath=str(path), use_fps_scale=True, update_scene_duration=True)  # by time
-        source = bpy.context.object
-        points = source_points(mapping_store.joint_map_for(source, rig_io.armature_rig(source, bpy.context.scene))
-                               .bones, source)  # fmt: skip
-        # The source scaled to the metarig's leg (hip over toes in the rests): the hips are located, the limbs aimed
-        # along their segments of the source, the other bones turned with the source's (`direction_points`).
-        metarig_points = {joint: (bone, 0.0) for joint, bone in metarig_map.bones.items()}
-        source.scale = [_leg_height(metarig, metarig_points)
-                        / _leg_height(source, points)] * 3  # fmt: skip
-        bpy.context.view_layer.update()
-        aims, turns, between = direction_points(source, points, metarig, metarig_points)
-        constrain(metarig, {joint: [bone] for joint, bone in metarig_map.bones.items()}, source, points,
-                  locate_every_joint=False, aims=aims, turns=turns, between=between)  # fmt: skip
-        start, end = (int(frame) for frame in source.animation_data.action.frame_range)
-        action = bake(metarig, start, min(end, start + int(MAX_CLIP_SECONDS * RIGIFY_FPS)), f"rigify_{path.stem}")
-        failed = _save(out, "rigify", f"rigify_{path.stem}", metarig, action)
+        name = f"rigify_{path.stem}"
+        metarig, action, *_ = bake_onto_metarig(path, RIGIFY_FPS, MAX_CLIP_SECONDS, name)
+        failed = _save(out, "rigify", name, metarig, action)
         if failed:
             print(f"rigify: skipped {path.stem}: {'; '.join(failed)}", file=sys.stderr)
         else:

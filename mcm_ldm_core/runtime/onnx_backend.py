@@ -86,12 +86,16 @@ def thread_plan(threads: int | None) -> tuple[int, bool]:
 
 
 def session_options(threads: int, spin: bool):  # -> onnxruntime.SessionOptions
-    """Full graph optimisation, sequential execution, ``threads`` intra-op threads, spinning between kernels or
-    not (see :func:`thread_plan`)."""
+    """Extended graph optimisation, sequential execution, ``threads`` intra-op threads, spinning between kernels or
+    not (see :func:`thread_plan`).
+
+    Extended, not all: the layout optimisations that "all" adds cost a session 10-14 ms of creation per graph on the
+    2-core CPU (the four graphs run once per transfer: 80 ms against 36) and gain nothing at these sizes (the
+    denoiser's step 6.8 ms extended, 8.1 all; the encoders and decoder within a millisecond either way)."""
     import onnxruntime as ort
 
     options = ort.SessionOptions()
-    options.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
+    options.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_EXTENDED
     options.execution_mode = ort.ExecutionMode.ORT_SEQUENTIAL
     options.inter_op_num_threads = 1
     options.intra_op_num_threads = threads

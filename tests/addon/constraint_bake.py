@@ -180,6 +180,47 @@ def _chain_between(obj, upper: str, lower: str) -> list[str]:
     return chain[::-1] if bone is not None else []
 
 
+def bake_onto_metarig(bvh_path, fps: float, max_seconds: float, action_name: str):
+    """A factory-fresh scene (the add-on and Rigify enabled) with Rigify's human metarig and the BVH file imported by
+    Blender's importer at ``fps`` (by time), the metarig retargeted from it (`direction_points`) and baked over its
+    first ``max_seconds`` into an action named ``action_name``. Returns (metarig, action, source armature,
+    SMPL joint -> metarig bone, SMPL joint -> source point)."""
+    import bpy
+
+    from addon import mapping_store, rig_io
+    from retarget.mapping import detect_mapping
+
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    bpy.ops.preferences.addon_enable(module="addon")
+    bpy.ops.preferences.addon_enable(module="rigify")
+    bpy.ops.object.armature_human_metarig_add()
+    metarig = bpy.context.object
+    names = [bone.name for bone in metarig.data.bones]
+    metarig_bones = detect_mapping(names, [names.index(b.parent.name) if b.parent else -1
+                                           for b in metarig.data.bones]).bones  # fmt: skip
+    scene = bpy.context.scene
+    scene.render.fps, scene.render.fps_base = int(fps), 1.0
+    bpy.ops.import_anim.bvh(filepath=str(bvh_path), use_fps_scale=True, update_scene_duration=True)
+    source = bpy.context.object
+    points = source_points(mapping_store.joint_map_for(source, rig_io.armature_rig(source, scene)).bones, source)
+    # The source scaled to the metarig's leg (hip over toes in the rests): the hips are located, the limbs aimed
+    # along their segments of the source, the other bones turned with the source's (`direction_points`).
+    metarig_points = {joint: (bone, 0.0) for joint, bone in metarig_bones.items()}
+    source.scale = [_leg_height(metarig, metarig_points) / _leg_height(source, points)] * 3
+    bpy.context.view_layer.update()
+    aims, turns, between = direction_points(source, points, metarig, metarig_points)
+    constrain(metarig, {joint: [bone] for joint, bone in metarig_bones.items()}, source, points,
+              locate_every_joint=False, aims=aims, turns=turns, between=between)  # fmt: skip
+    start, end = (int(frame) for frame in source.animation_data.action.frame_range)
+    action = bake(metarig, start, min(end, start + int(max_seconds * fps)), action_name)
+    return metarig, action, source, metarig_bones, points
+
+
+def _leg_height(obj, points: dict[str, Point]) -> float:
+    """Height (rest, armature space, Z up) of the left hip over the left toes."""
+    return float(point_location(obj, points["left_hip"]).z - point_location(obj, points["left_foot"]).z)
+
+
 def _location(target, source, point: Point):
     """``point`` of the source's rest in the target's armature space."""
     return target.matrix_world.inverted() @ source.matrix_world @ point_location(source, point)

@@ -417,6 +417,56 @@ def scenario_baked_rigs(out: dict, skeleton: str, fbx: str) -> None:
                      "rest_frame": rest_frame}  # fmt: skip
 
 
+def scenario_metarig_bake(out: dict, bvh: str) -> None:
+    """A CMU BVH clip retargeted onto Rigify's metarig by Blender's constraints and baked (the evaluation's Rigify
+    family, `constraint_bake.bake_onto_metarig`): over every 10th baked frame, the largest angle (degrees) between
+    each limb's direction on the two rigs, and between the turns from the rest of every other mapped bone and its
+    source bone (both from the evaluated scene)."""
+    import bpy
+    import numpy as np
+
+    from constraint_bake import AIM, LIMBS, bake_onto_metarig, point_location
+
+    metarig, action, source, metarig_bones, points = bake_onto_metarig(bvh, 30, 4.0, "baked")
+    start, end = (int(frame) for frame in action.frame_range)
+
+    def world_rotation(obj, bone: str, posed: bool) -> np.ndarray:
+        matrix = obj.matrix_world @ (obj.pose.bones[bone].matrix if posed else obj.data.bones[bone].matrix_local)
+        rotation = np.array(matrix)[:3, :3]
+        return rotation / np.linalg.norm(rotation, axis=0)
+
+    def point(obj, joint_point) -> np.ndarray:
+        bone, head_tail = joint_point
+        pose_bone = obj.pose.bones[bone]
+        return np.array(obj.matrix_world @ pose_bone.head.lerp(pose_bone.tail, head_tail))
+
+    def angle(u: np.ndarray, v: np.ndarray) -> float:
+        cos = float(u @ v / (np.linalg.norm(u) * np.linalg.norm(v)))
+        return float(np.degrees(np.arccos(np.clip(cos, -1.0, 1.0))))
+
+    turned = [j for j in metarig_bones if j in points and j in AIM and j not in LIMBS]
+    limbs = [j for j in LIMBS if j in metarig_bones and j in points and AIM[j] in metarig_bones]
+    rests = {j: (world_rotation(metarig, metarig_bones[j], False), world_rotation(source, points[j][0], False))
+             for j in turned}  # fmt: skip
+    worst = {"turn": 0.0, "limb": 0.0}
+    for frame in range(start, end + 1, 10):
+        bpy.context.scene.frame_set(frame)
+        for j in turned:
+            change = world_rotation(metarig, metarig_bones[j], True) @ rests[j][0].T
+            source_change = world_rotation(source, points[j][0], True) @ rests[j][1].T
+            cos = (np.trace(change @ source_change.T) - 1.0) / 2.0
+            worst["turn"] = max(worst["turn"], float(np.degrees(np.arccos(np.clip(cos, -1.0, 1.0)))))
+        for j in limbs:
+            on_metarig = point(metarig, (metarig_bones[AIM[j]], 0.0)) - point(metarig, (metarig_bones[j], 0.0))
+            on_source = point(source, points[AIM[j]]) - point(source, points[j])
+            worst["limb"] = max(worst["limb"], angle(on_metarig, on_source))
+    out.update(worst, turned=turned, limbs=limbs, frames=end - start + 1,
+               rest_limb_deg=max(angle(point_location(metarig, (metarig_bones[AIM[j]], 0.0)) -
+                                       point_location(metarig, (metarig_bones[j], 0.0)),
+                                       point_location(source, points[AIM[j]]) - point_location(source, points[j]))
+                                 for j in limbs))  # fmt: skip
+
+
 if __name__ == "__main__":
     sys.path.insert(0, str(REPO_ROOT))
     from scenarios import main  # the runner of tests/addon/scenarios.py, beside this file

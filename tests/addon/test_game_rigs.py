@@ -19,6 +19,7 @@ from tests.addon.blender_helpers import HERE, older_blender_python, run_scenario
 from tests.data_helpers import DATA_DIR
 
 ARCHIVE = DATA_DIR / "quaternius-cc0.tar.xz"
+CMU_ARCHIVE = DATA_DIR / "cmu-31.tar.xz"
 SCENARIOS = HERE / "rig_scenarios.py"
 
 # The armature every character of the archive has (bone, parent), parents first, as Blender imports it.
@@ -244,3 +245,22 @@ def test_one_motion_baked_onto_rigs_of_other_conventions_reads_and_styles_the_sa
             figures[f"{rig} {kind}"] = float(np.linalg.norm(source - baked, axis=-1).mean())
             assert figures[f"{rig} {kind}"] < limit, (skeleton, figures)
     (tmp_path / "baked_rigs.json").write_text(json.dumps(figures))
+
+
+@pytest.mark.blender
+def test_a_cmu_clip_baked_onto_the_metarig_keeps_its_limbs_and_its_bones_turns(blender_python: str,
+                                                                                tmp_path: Path) -> None:  # fmt: skip
+    """The bake of the evaluation's Rigify family (`constraint_bake.bake_onto_metarig`) retargets as it says: every
+    limb of the metarig runs along the CMU source's segment, and every other mapped bone turns from its rest as its
+    source bone does, within half a degree over the clip, though the two rests' limbs are far apart (CMU's arms hang
+    down, the metarig's are raised)."""
+    if not CMU_ARCHIVE.exists():
+        pytest.skip(f"the CMU clips are not at {CMU_ARCHIVE}")
+    with tarfile.open(CMU_ARCHIVE) as tar:
+        member = next(m for m in tar.getmembers() if m.name.endswith(".bvh"))
+        tar.extractall(tmp_path, members=[member], filter="data")
+    out = _run(blender_python, "metarig_bake", tmp_path / member.name, tmp_path=tmp_path)
+    assert out["rest_limb_deg"] > 30.0, out
+    assert {"pelvis", "spine3", "neck", "left_collar", "left_ankle"} <= set(out["turned"]), out["turned"]
+    assert len(out["limbs"]) == 8, out["limbs"]
+    assert out["turn"] < 0.5 and out["limb"] < 0.5, out
