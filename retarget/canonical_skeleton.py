@@ -82,8 +82,8 @@ LEGS_STRAIGHT_MAX_DEGREES = 15.0  # a rest whose thighs are this close to straig
 # it first: rests that are no pose at all (BVH rests of rigs whose bones lie along their local axes: Bandai, CC).
 GROSS_CORRECTION_MIN_DEGREES = 45.0
 # The neck's (neck -> head): the canonical head joint sits at the skull's centre, 55 degrees forward of the neck's
-# vertical, while rigs start their head bone on top of the neck (CMU's and CC's rests: 55-57 degrees off). A rest
-# whose head points sideways or back is no pose.
+# vertical, while rigs start their head bone on top of the neck (CMU's rest: 57 degrees off, Rigify's metarig 39,
+# Bandai's 40). A rest whose head points sideways or back is no pose.
 NECK_GROSS_CORRECTION_MIN_DEGREES = 80.0
 A_POSE_MIN_DEGREES = 15.0  # arms further below horizontal than this: an A-pose (or arms down)
 

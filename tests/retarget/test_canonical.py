@@ -232,7 +232,8 @@ def test_a_corrected_spine_link_does_not_tilt_the_chest_above_it() -> None:
     """CMU's rest: a vertical spine2 -> spine3 link (the canonical one leans 59 degrees forward, so it is turned onto
     it) under a chest whose neck and collars start on spine3 (zero offsets: a cluster with no shape to fit). Turning
     the link must not turn the chest: the rest is read with the chest, neck and collars upright as the canonical
-    rest's, not leaning back by the link's turn (they did by 60 degrees: every CMU clip leant back)."""
+    rest's, not leaning back by the link's turn (they did by 60 degrees: every CMU clip leant back). Its head bone,
+    on top of the neck, is not turned onto the canonical head joint (at the skull's centre, 55 degrees forward)."""
     world = canonical_world()
     link = np.linalg.norm(world["spine3"] - world["spine2"])
     shift = world["spine2"] + [0.0, link, 0.0] - world["spine3"]
@@ -242,13 +243,16 @@ def test_a_corrected_spine_link_does_not_tilt_the_chest_above_it() -> None:
         world[name] = world[name] + shift
     for name in ("neck", "left_collar", "right_collar"):
         world[name] = world["spine3"].copy()
+    world["head"] = world["neck"] + [0.0, np.linalg.norm(CANONICAL_REST_M[15] - CANONICAL_REST_M[12]), 0.0]
     rig = build_rig(world, smpl_parents())
     pos, world_rotations = rig.forward_kinematics(rig.rest_rotations[None], rig.rest_offsets[None])
     out = to_canonical_smpl22(pos, world_rotations, rig, joint_map_of(rig), fps=20)[0]
     for joint in (12, 13, 14):  # the chest's bones, turned by the chest's rotation
         bone = quaternion.unit(out[joint] - out[9])
         assert np.degrees(np.arccos(np.clip(bone @ CANONICAL_DIRECTIONS[joint], -1, 1))) < 0.5
-    assert "spine2->spine3" in rest_pose_report(rig, joint_map_of(rig)).corrected
+    corrected = rest_pose_report(rig, joint_map_of(rig)).corrected
+    assert "spine2->spine3" in corrected
+    assert "neck->head" not in corrected  # a head bone on top of the neck is a placement (57 degrees off), no pose
 
 
 def turned_about(world: dict[str, np.ndarray], pivot: str, joints: tuple[str, ...], axis: list[float],
