@@ -425,9 +425,10 @@ def scenario_metarig_bake(out: dict, bvh: str) -> None:
     import bpy
     import numpy as np
 
-    from constraint_bake import AIM, LIMBS, bake_onto_metarig, point_location
+    from constraint_bake import AIM, LIMBS, bake_onto_metarig
 
     metarig, action, source, metarig_bones, points = bake_onto_metarig(bvh, 30, 4.0, "baked")
+    metarig_points = {joint: (bone, 0.0) for joint, bone in metarig_bones.items()}
     start, end = (int(frame) for frame in action.frame_range)
 
     def world_rotation(obj, bone: str, posed: bool) -> np.ndarray:
@@ -435,14 +436,21 @@ def scenario_metarig_bake(out: dict, bvh: str) -> None:
         rotation = np.array(matrix)[:3, :3]
         return rotation / np.linalg.norm(rotation, axis=0)
 
-    def point(obj, joint_point) -> np.ndarray:
-        bone, head_tail = joint_point
-        pose_bone = obj.pose.bones[bone]
-        return np.array(obj.matrix_world @ pose_bone.head.lerp(pose_bone.tail, head_tail))
+    def segment(obj, joint_points: dict, joint: str, posed: bool) -> np.ndarray:
+        """World vector from ``joint``'s point to its `AIM` joint's, posed or at rest."""
+        ends = []
+        for bone, head_tail in (joint_points[joint], joint_points[AIM[joint]]):
+            b = obj.pose.bones[bone] if posed else obj.data.bones[bone]
+            head, tail = (b.head, b.tail) if posed else (b.head_local, b.tail_local)
+            ends.append(np.array(obj.matrix_world @ head.lerp(tail, head_tail)))
+        return ends[1] - ends[0]
 
     def angle(u: np.ndarray, v: np.ndarray) -> float:
         cos = float(u @ v / (np.linalg.norm(u) * np.linalg.norm(v)))
         return float(np.degrees(np.arccos(np.clip(cos, -1.0, 1.0))))
+
+    def limb_angle(joint: str, posed: bool) -> float:
+        return angle(segment(metarig, metarig_points, joint, posed), segment(source, points, joint, posed))
 
     turned = [j for j in metarig_bones if j in points and j in AIM and j not in LIMBS]
     limbs = [j for j in LIMBS if j in metarig_bones and j in points and AIM[j] in metarig_bones]
@@ -456,15 +464,9 @@ def scenario_metarig_bake(out: dict, bvh: str) -> None:
             source_change = world_rotation(source, points[j][0], True) @ rests[j][1].T
             cos = (np.trace(change @ source_change.T) - 1.0) / 2.0
             worst["turn"] = max(worst["turn"], float(np.degrees(np.arccos(np.clip(cos, -1.0, 1.0)))))
-        for j in limbs:
-            on_metarig = point(metarig, (metarig_bones[AIM[j]], 0.0)) - point(metarig, (metarig_bones[j], 0.0))
-            on_source = point(source, points[AIM[j]]) - point(source, points[j])
-            worst["limb"] = max(worst["limb"], angle(on_metarig, on_source))
+        worst["limb"] = max([worst["limb"]] + [limb_angle(j, posed=True) for j in limbs])
     out.update(worst, turned=turned, limbs=limbs, frames=end - start + 1,
-               rest_limb_deg=max(angle(point_location(metarig, (metarig_bones[AIM[j]], 0.0)) -
-                                       point_location(metarig, (metarig_bones[j], 0.0)),
-                                       point_location(source, points[AIM[j]]) - point_location(source, points[j]))
-                                 for j in limbs))  # fmt: skip
+               rest_limb_deg=max(limb_angle(j, posed=False) for j in limbs))
 
 
 if __name__ == "__main__":
