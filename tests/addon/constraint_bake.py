@@ -131,19 +131,22 @@ def direction_points(source, points: dict[str, Point], target, target_points: di
         start = point_location(source, points[joint])
         return start, start + type(start)(rest.tolist()), points[joint][0]
 
-    # helper bone -> (start, end, carrier: the source bone that carries it, None for the parent of the bone of the
-    # aimed point, that point's joint)
-    helpers = {}
+    def carrier_of(point: Point) -> str:
+        """The source bone that carries a point: its bone, or that bone's parent for its head."""
+        bone = source.data.bones[point[0]]
+        return bone.name if point[1] > 0 or bone.parent is None else bone.parent.name
+
+    helpers = {}  # helper bone -> (start, end, the source bone that carries it)
     for joint, aim in AIM.items():
         if {joint, aim} <= shared:
             start, end = point_location(source, points[joint]), point_location(source, points[aim])
             if joint in LIMBS and (end - start).length > ZERO_OFFSET:
-                helpers[f"aim:{joint}"] = (start, end, points[aim][0] if points[aim][1] > 0 else None, aim)
+                helpers[f"aim:{joint}"] = (start, end, carrier_of(points[aim]))
             else:
-                helpers[f"aim:{joint}"] = (*along_target_rest(joint, "y"), aim)
+                helpers[f"aim:{joint}"] = along_target_rest(joint, "y")
     for joint in sorted(shared - set(LIMBS)):
         if joint in AIM:
-            helpers[f"turn:{joint}"] = (*along_target_rest(joint, "x"), None)
+            helpers[f"turn:{joint}"] = along_target_rest(joint, "x")
     for joint, aim in AIM.items():
         if {joint, aim} <= shared and joint not in LIMBS:
             inner = _chain_between(target, target_points[joint][0], target_points[aim][0])
@@ -152,17 +155,13 @@ def direction_points(source, points: dict[str, Point], target, target_points: di
                 rest_bone = target.data.bones[bone]
                 rest = to_source @ np.array(rest_bone.tail_local - rest_bone.head_local)
                 start = source.data.bones[pair].head_local.copy()
-                helpers[f"between:{bone}"] = (start, start + type(start)(rest.tolist()), pair, aim)
+                helpers[f"between:{bone}"] = (start, start + type(start)(rest.tolist()), pair)
     bpy.context.view_layer.objects.active = source
     bpy.ops.object.mode_set(mode="EDIT")
-    for name, (start, end, carrier_name, towards) in helpers.items():
+    for name, (start, end, carrier) in helpers.items():
         helper = source.data.edit_bones.new(name)
         helper.head, helper.tail = end, end + FAR * (end - start)
-        if carrier_name is None:  # the aimed point is a bone's head: the bone's parent carries it
-            carrier = source.data.edit_bones[points[towards][0]]
-            helper.parent = carrier.parent or carrier
-        else:
-            helper.parent = source.data.edit_bones[carrier_name]
+        helper.parent = source.data.edit_bones[carrier]
     bpy.ops.object.mode_set(mode="OBJECT")
     aims = {name[len("aim:"):]: (name, 1.0) for name in helpers if name.startswith("aim:")}
     turns = {name[len("turn:"):]: (name, 1.0) for name in helpers if name.startswith("turn:")}
