@@ -42,6 +42,8 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument("--guidance", type=float, default=None, help="guidance scale (default: the model's)")
     parser.add_argument("--strength", type=float, default=None, help="edit strength in (0, 1] (default: the model's)")
     parser.add_argument("--start", choices=STARTS, default=None, help="inversion or noise (default: the model's)")
+    parser.add_argument("--detail", type=float, default=None,
+                        help="share in [0, 1] of the content's detail put back (default: the model's)")  # fmt: skip
     parser.add_argument("--steps", type=int, default=None, help="DDIM steps (default: the model's)")
     parser.add_argument("--seed", type=int, default=None, help="random seed (default 0)")
     parser.add_argument("--backend", choices=list(engine.BACKEND_CHOICES), default=None, help="default: auto")
@@ -72,7 +74,7 @@ def sampling_options(args: argparse.Namespace, model_dir: str, threads: int | No
     backend, precision = engine.BACKEND_CHOICES[args.backend] if args.backend else (None, None)
     return SamplingOptions.defaults(
         config, guidance=args.guidance, strength=args.strength, start=args.start, steps=args.steps, seed=args.seed,
-        trajectory=args.trajectory, foot_lock=False if args.no_foot_lock else None, backend=backend,
+        detail=args.detail, trajectory=args.trajectory, foot_lock=False if args.no_foot_lock else None, backend=backend,
         precision=precision, threads=threads,
     ).validate(config)  # fmt: skip
 
@@ -112,8 +114,9 @@ def run(args: argparse.Namespace, options: SamplingOptions) -> dict:
         "blend": bpy.data.filepath,
         "pattern": args.actions,
         "style": args.style_action or args.style_preset,
-        "options": {name: getattr(options, name) for name in ("guidance", "strength", "start", "steps", "seed",
-                                                              "trajectory", "foot_lock", "backend", "precision")},
+        "options": {name: getattr(options, name) for name in ("guidance", "strength", "start", "detail", "steps",
+                                                              "seed", "trajectory", "foot_lock", "backend",
+                                                              "precision")},
         "actions": entries,
         "succeeded": len(entries) - len(failed),
         "failed": len(failed),

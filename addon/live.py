@@ -1,6 +1,6 @@
-"""Live sliders: after a transfer, a new guidance or edit strength re-runs only the denoising from the cached
-conditions and replaces the keys of the result action in place. Slider moves are debounced with a timer (UI);
-`apply` does it at once (headless and tests, where timers never fire).
+"""Live sliders: after a transfer, a new guidance, edit strength or detail (`LIVE_OPTIONS`) re-runs only the
+denoising from the cached conditions and replaces the keys of the result action in place. Slider moves are
+debounced with a timer (UI); `apply` does it at once (headless and tests, where timers never fire).
 
 Live updates sample at most `LIVE_STEPS` DDIM steps (the shipped model's default, 10, is below it), which keeps an
 update of a 10 s clip under a second on two cores whatever the panel's step count; run Transfer Style again for
@@ -20,6 +20,7 @@ from . import job as transfer_job
 
 DEBOUNCE_S = 0.25
 LIVE_STEPS = 20
+LIVE_OPTIONS = ("guidance", "strength", "detail")  # the sampling options the live sliders change
 
 _last: dict[str, tuple[transfer_job.Job, str]] = {}  # scene name -> (the job, its result action's name)
 _timers: dict[str, Callable[[], None]] = {}  # scene name -> its pending debounce timer
@@ -43,9 +44,9 @@ def has_result(scene_name: str) -> bool:
     return entry is not None and entry[1] in bpy.data.actions
 
 
-def apply(scene_name: str, guidance: float, strength: float) -> float:
-    """Re-run the scene's last transfer with ``guidance`` and ``strength`` and rewrite its result action; returns the
-    seconds taken.
+def apply(scene_name: str, guidance: float, strength: float, detail: float) -> float:
+    """Re-run the scene's last transfer with ``guidance``, ``strength`` and ``detail`` and rewrite its result
+    action; returns the seconds taken.
 
     Raises `TransferError` when there is nothing to update (no transfer yet, or its action was deleted) or for
     values the model refuses.
@@ -55,7 +56,8 @@ def apply(scene_name: str, guidance: float, strength: float) -> float:
         raise transfer_job.TransferError("no transfer to update yet: run Transfer Style first")
     job, action_name = _last[scene_name]
     options = job.request.options
-    options = options.replace(guidance=guidance, strength=strength, steps=min(options.steps, LIVE_STEPS))
+    options = options.replace(guidance=guidance, strength=strength, detail=detail,
+                              steps=min(options.steps, LIVE_STEPS))  # fmt: skip
     result = transfer_job.rerun(job, options)
     transfer_job.update_result(job, result, bpy.data.actions[action_name])
     return time.perf_counter() - begin
@@ -68,8 +70,9 @@ def _fire(scene_name: str) -> None:
         return
     settings = scene.mcm_ldm
     try:
-        seconds = apply(scene_name, settings.guidance, settings.strength)
-        settings.status = live_status(settings.guidance, settings.strength, seconds)
+        values = {name: getattr(settings, name) for name in LIVE_OPTIONS}
+        seconds = apply(scene_name, **values)
+        settings.status = live_status(seconds, **values)
     except transfer_job.TransferError as error:
         settings.status = str(error)
     for window in bpy.context.window_manager.windows:
@@ -77,9 +80,9 @@ def _fire(scene_name: str) -> None:
             area.tag_redraw()
 
 
-def live_status(guidance: float, strength: float, seconds: float) -> str:
+def live_status(seconds: float, guidance: float, strength: float, detail: float) -> str:
     """The panel's status line after a live update."""
-    return f"guidance {guidance:.2f}, strength {strength:.2f}: updated in {seconds:.2f} s"
+    return f"guidance {guidance:.2f}, strength {strength:.2f}, detail {detail:.2f}: updated in {seconds:.2f} s"
 
 
 def schedule(scene_name: str) -> None:

@@ -11,7 +11,7 @@ from bpy.props import BoolProperty, EnumProperty, FloatProperty, IntProperty, St
 
 from retarget.mapping import MappingError
 
-from mcm_ldm_core.options import GUIDANCE_LIMITS, STEPS_LIMITS, STRENGTH_LIMITS, SamplingOptions
+from mcm_ldm_core.options import DETAIL_LIMITS, GUIDANCE_LIMITS, STEPS_LIMITS, STRENGTH_LIMITS, SamplingOptions
 
 from . import engine, live, mapping_store, properties, rig_io
 from . import job as transfer_job
@@ -36,9 +36,9 @@ def settings_request(context: bpy.types.Context) -> transfer_job.Request:
     content = content_object(context, settings)
     backend, precision = engine.BACKEND_CHOICES[settings.backend]
     options = SamplingOptions(guidance=settings.guidance, steps=settings.steps, strength=settings.strength,
-                              start=settings.start, seed=settings.seed, trajectory=settings.trajectory,
-                              foot_lock=settings.foot_lock, backend=backend, precision=precision,
-                              threads=threads)  # fmt: skip
+                              start=settings.start, detail=settings.detail, seed=settings.seed,
+                              trajectory=settings.trajectory, foot_lock=settings.foot_lock, backend=backend,
+                              precision=precision, threads=threads)  # fmt: skip
     return transfer_job.Request(
         content_object=_name(content),
         content_action=_name(settings.content_action),
@@ -62,7 +62,8 @@ ARGUMENTS = ("content_object", "content_action", "style_object", "style_action",
 # How often the running transfer's modal handler looks at the worker: the result is written at most this long after
 # the worker ends (the whole transfer of a 10 s clip takes about 0.4 s; a 0.1 s poll added up to a quarter of it).
 POLL_S = 0.02
-SAMPLING_ARGUMENTS = ("guidance", "steps", "strength", "start", "seed", "trajectory", "foot_lock")  # options' fields
+# The operator's arguments that are options' fields.
+SAMPLING_ARGUMENTS = ("guidance", "steps", "strength", "start", "detail", "seed", "trajectory", "foot_lock")
 
 
 class MCM_LDM_OT_transfer_style(bpy.types.Operator):
@@ -86,6 +87,8 @@ class MCM_LDM_OT_transfer_style(bpy.types.Operator):
                             default=properties.DEFAULTS.strength, options={"SKIP_SAVE"})  # fmt: skip
     start: EnumProperty(name="Start", items=properties.START_ITEMS, default=properties.DEFAULTS.start,
                         options={"SKIP_SAVE"})  # fmt: skip
+    detail: FloatProperty(name="Detail", min=DETAIL_LIMITS[0], max=DETAIL_LIMITS[1],
+                          default=properties.DEFAULTS.detail, options={"SKIP_SAVE"})  # fmt: skip
     seed: IntProperty(name="Seed", min=0, default=properties.DEFAULTS.seed, options={"SKIP_SAVE"})
     output_name: StringProperty(name="Output Action", options={"SKIP_SAVE"})
     backend: EnumProperty(name="Backend", items=properties.BACKEND_ITEMS, options={"SKIP_SAVE"},
@@ -224,7 +227,8 @@ class MCM_LDM_OT_transfer_style(bpy.types.Operator):
 
 
 class MCM_LDM_OT_update_guidance(bpy.types.Operator):
-    """Re-run the last transfer with the panel's guidance and strength, replacing the result's keys in place"""
+    """Re-run the last transfer with the panel's guidance, strength and detail, replacing the result's keys in
+    place"""
 
     bl_idname = "mcm_ldm.update_guidance"
     bl_label = "Update Guidance"
@@ -234,20 +238,22 @@ class MCM_LDM_OT_update_guidance(bpy.types.Operator):
                             default=properties.DEFAULTS.guidance, options={"SKIP_SAVE"})  # fmt: skip
     strength: FloatProperty(name="Strength", min=STRENGTH_LIMITS[0], max=STRENGTH_LIMITS[1],
                             default=properties.DEFAULTS.strength, options={"SKIP_SAVE"})  # fmt: skip
+    detail: FloatProperty(name="Detail", min=DETAIL_LIMITS[0], max=DETAIL_LIMITS[1],
+                          default=properties.DEFAULTS.detail, options={"SKIP_SAVE"})  # fmt: skip
 
     def execute(self, context: bpy.types.Context) -> set[str]:
         settings = context.scene.mcm_ldm
-        guidance = self.guidance if self.properties.is_property_set("guidance") else settings.guidance
-        strength = self.strength if self.properties.is_property_set("strength") else settings.strength
+        values = {name: getattr(self, name) if self.properties.is_property_set(name) else getattr(settings, name)
+                  for name in live.LIVE_OPTIONS}  # fmt: skip
         if TRANSFER_RUNNING.is_set():
             self.report({"ERROR"}, ALREADY_RUNNING)
             return {"CANCELLED"}
         try:
-            seconds = live.apply(context.scene.name, guidance, strength)
+            seconds = live.apply(context.scene.name, **values)
         except transfer_job.TransferError as error:
             self.report({"ERROR"}, str(error))
             return {"CANCELLED"}
-        settings.status = live.live_status(guidance, strength, seconds)
+        settings.status = live.live_status(seconds, **values)
         self.report({"INFO"}, settings.status)
         return {"FINISHED"}
 

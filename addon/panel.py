@@ -93,6 +93,7 @@ class MCM_LDM_PT_style_transfer(bpy.types.Panel):
         row.prop(settings, "live", toggle=True, icon="REC")
         layout.prop(settings, "strength", slider=True)
         layout.prop(settings, "start", expand=True)
+        layout.prop(settings, "detail", slider=True)
         col = layout.column(align=True)
         col.prop(settings, "steps")
         col.prop(settings, "seed")

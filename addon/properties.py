@@ -13,7 +13,15 @@ from bpy.props import (
     StringProperty,
 )
 
-from mcm_ldm_core.options import GUIDANCE_LIMITS, STARTS, STEPS_LIMITS, STRENGTH_LIMITS, TRAJECTORIES, sampling_ranges
+from mcm_ldm_core.options import (
+    DETAIL_LIMITS,
+    GUIDANCE_LIMITS,
+    STARTS,
+    STEPS_LIMITS,
+    STRENGTH_LIMITS,
+    TRAJECTORIES,
+    sampling_ranges,
+)
 
 from . import engine, live
 
@@ -99,8 +107,12 @@ class TransferSettings(bpy.types.PropertyGroup):
                             description="edit strength: 1 regenerates the motion from noise, lower keeps more of "
                                         "the content's timing and poses")  # fmt: skip
     start: EnumProperty(name="Start", items=START_ITEMS, default=DEFAULTS.start)
+    detail: FloatProperty(name="Detail", min=DETAIL_LIMITS[0], max=DETAIL_LIMITS[1], default=DEFAULTS.detail,
+                          subtype="FACTOR", update=_live_setting_changed,
+                          description="share of the content's own detail that the model's decoder cannot give, "
+                                      "put back into the result: 1 keeps its small motions and poses")  # fmt: skip
     live: BoolProperty(name="Live", default=False,
-                       description="re-run the last transfer when the guidance or the strength changes")  # fmt: skip
+                       description="re-run the last transfer when guidance, strength or detail change")  # fmt: skip
     steps: IntProperty(name="Steps", min=STEPS_LIMITS[0], max=STEPS_LIMITS[1], default=DEFAULTS.steps,
                        description="denoising (DDIM) steps")  # fmt: skip
     seed: IntProperty(name="Seed", min=0, default=DEFAULTS.seed)

@@ -85,6 +85,7 @@ class DiffusionConfig:
     guidance: float = 2.5  # the default guidance scale of a transfer
     strength: float = 1.0  # the default edit strength of a transfer (1: from pure noise)
     start: str = "noise"  # how a transfer reaches its first step (mcm_ldm_core.options.STARTS)
+    detail: float = 0.0  # the default share of the content's detail the VAE misses that a transfer puts back
     style_dropout: float = 0.25  # probability of the null (zero) style in training
 
 

@@ -14,15 +14,20 @@ add-on (its properties, operator and request), the Blender batch command, the ev
   style, then sampled down with the target style: the content's timing and poses are kept far more closely (its own
   style given as the style, a clip comes back as itself), for twice the network calls per step; unfamiliar motion
   (other studios') then takes less of the style.
+- ``detail``: the share D in [0, 1] of the content's own detail that the VAE does not reproduce (the content's
+  features minus their reconstruction, `StyleTransferSession.reconstruct`) added back to the result: 0 is the
+  decoded motion alone; 1 hands a clip styled with its own style back as itself, and keeps the content's small
+  motions and off-model poses (other studios' rigs) in a transfer, at the cost of some of the style's. It needs the
+  result to keep the content's timing, as the edit starts do; a re-run with another detail only decodes again.
 - ``seed``, ``trajectory`` (``keep``: the content's exact root path; ``model``: the model's root motion on the
   content's route, its slow drift removed; ``free``: the model's root path as generated), ``foot_lock``.
 - ``backend``, ``device``, ``precision``, ``threads``: where the networks run (used when a session opens).
 
-Defaults: ``guidance``, ``steps``, ``strength`` and ``start`` are the model's (``[diffusion]`` of its ``config.toml``).
-Ranges (`sampling_ranges`): guidance 0 to the model's limit (a guidance-distilled student: the range it was
-distilled on; otherwise `GUIDANCE_LIMITS`), steps 1 to the model's training steps, strength above 0 up to 1,
-threads 1 to the number of CPUs. `GUIDANCE_LIMITS` and `STEPS_LIMITS` are the widest any model allows (the ranges
-Blender's properties are registered with, before a model is loaded).
+Defaults: ``guidance``, ``steps``, ``strength``, ``start`` and ``detail`` are the model's (``[diffusion]`` of its
+``config.toml``). Ranges (`sampling_ranges`): guidance 0 to the model's limit (a guidance-distilled student: the
+range it was distilled on; otherwise `GUIDANCE_LIMITS`), steps 1 to the model's training steps, strength above 0 up
+to 1, detail 0 to 1, threads 1 to the number of CPUs. `GUIDANCE_LIMITS` and `STEPS_LIMITS` are the widest any model
+allows (the ranges Blender's properties are registered with, before a model is loaded).
 """
 
 from __future__ import annotations
@@ -36,6 +41,7 @@ from .config import ModelConfig
 GUIDANCE_LIMITS = (0.0, 20.0)
 STEPS_LIMITS = (1, 1000)
 STRENGTH_LIMITS = (0.0, 1.0)  # the lower bound is excluded: S = 0 would run no step
+DETAIL_LIMITS = (0.0, 1.0)
 TRAJECTORIES = ("keep", "model", "free")
 STARTS = ("noise", "inversion")
 BACKENDS = ("auto", "onnx", "torch")
@@ -54,6 +60,7 @@ class SamplingRanges:
     guidance: tuple[float, float]
     steps: tuple[int, int]
     strength: tuple[float, float]
+    detail: tuple[float, float]
     threads: tuple[int, int]
 
 
@@ -64,6 +71,7 @@ def sampling_ranges(config: ModelConfig) -> SamplingRanges:
         guidance=(GUIDANCE_LIMITS[0], float(guidance_max)),
         steps=(STEPS_LIMITS[0], int(config.diffusion.train_steps)),
         strength=STRENGTH_LIMITS,
+        detail=DETAIL_LIMITS,
         threads=(1, os.cpu_count() or 1),
     )
 
@@ -90,6 +98,7 @@ class SamplingOptions:
     steps: int
     strength: float
     start: str = "noise"
+    detail: float = 0.0
     seed: int = 0
     trajectory: str = "keep"
     foot_lock: bool = True
@@ -103,7 +112,8 @@ class SamplingOptions:
         """The model's defaults; ``overrides`` whose value is None keep the default (unset command-line flags)."""
         diffusion = config.diffusion
         options = cls(guidance=float(diffusion.guidance), steps=int(diffusion.sample_steps),
-                      strength=float(diffusion.strength), start=str(diffusion.start))  # fmt: skip
+                      strength=float(diffusion.strength), start=str(diffusion.start),
+                      detail=float(diffusion.detail))  # fmt: skip
         return options.replace(**overrides)
 
     def replace(self, **changes: Any) -> SamplingOptions:
@@ -132,6 +142,9 @@ class SamplingOptions:
                 f"strength {self.strength:g} of {self.steps} steps runs no step; raise the strength or the steps "
                 f"(round(strength x steps) must be at least 1)"
             )
+        low, high = ranges.detail
+        if not _is_number(self.detail) or not low <= self.detail <= high:
+            raise OptionsError(f"detail must be {low:g} to {high:g}, got {self.detail}")
         if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:
             raise OptionsError(f"seed must be a whole number of at least 0, got {self.seed}")
         choices = (("start", self.start, STARTS), ("trajectory", self.trajectory, TRAJECTORIES),

@@ -230,6 +230,7 @@ class _ContentCondition:
     treadmill: np.ndarray | None = None  # (T, 3) travel added to an in-place locomotion clip (`treadmill`)
     motion_latent: np.ndarray | None = None  # (K, N, L): VAE mean of the full windows (the SDEdit start), on demand
     own_style: np.ndarray | None = None  # (E,): the content's own style embedding (the inversion's), on demand
+    detail: np.ndarray | None = None  # (R, 263): the features minus their VAE reconstruction (`_detail`), on demand
 
 
 # ----------------------------------------------------------------------------------------------------------------
@@ -370,7 +371,7 @@ class StyleTransferSession:
     def run(self, options: SamplingOptions | None = None, *, progress: Progress | None = None,
             **changes: object) -> TransferResult:  # fmt: skip
         """Stylize the prepared content with ``options`` (default: the session's), changed by ``changes`` (option
-        names: ``guidance``, ``steps``, ``strength``, ``start``, ``seed``, ``trajectory``, ``foot_lock``);
+        names: ``guidance``, ``steps``, ``strength``, ``start``, ``detail``, ``seed``, ``trajectory``, ``foot_lock``);
         `OptionsError` (a ValueError) for values the model does not accept. The backend options were used when the
         session opened. Guidance 1.0 uses the conditional prediction alone (no unconditional batch)."""
         if self._content is None or self._style is None:
@@ -382,7 +383,7 @@ class StyleTransferSession:
         z0 = _sample(self.backend, self.model, [self._sampling_inputs(options)], options, progress)[0]
         seconds["denoise"] = time.perf_counter() - begin
         begin = time.perf_counter()
-        result = self._decode(z0, trajectory=options.trajectory, foot_lock=options.foot_lock)
+        result = self._decode(z0, options)
         seconds["decode"] = time.perf_counter() - begin
         seconds["total"] = seconds["prepare"] + seconds["denoise"] + seconds["decode"]
         result.seconds = seconds
@@ -410,18 +411,41 @@ class StyleTransferSession:
 
     def reconstruct(self) -> TransferResult:
         """The prepared content through the VAE alone (its own latent decoded as `run` decodes, trajectory kept, no
-        foot lock): the closest any transfer can come to the content (the floor of self-transfer errors)."""
+        foot lock, no detail put back): the closest a transfer without detail can come to the content (the floor of
+        self-transfer errors at detail 0)."""
         if self._content is None:
             raise RuntimeError("call set_content() before reconstruct()")
-        return self._decode(self._motion_latent(), trajectory="keep", foot_lock=False)
+        as_is = self.options.replace(trajectory="keep", foot_lock=False, detail=0.0)
+        return self._decode(self._motion_latent(), as_is)
 
-    def _decode(self, z0: np.ndarray, *, trajectory: str, foot_lock: bool) -> TransferResult:
-        """Latents (K, N, L) of the content's windows -> the blended, smoothed motion in the content's placement."""
+    def _decoded_features(self, z0: np.ndarray) -> np.ndarray:
+        """Latents (K, N, L) of the content's windows -> their features (R, 263), blended and smoothed."""
         content = self._content
         assert content is not None
         decoded = self.model.normalizer.denormalize(self.backend.decode_latent(z0.astype(np.float32)))
         features = blend_windows(decoded, content.starts, len(content.features))
-        features = gaussian_smooth(features, DECODE_SMOOTHING_FRAMES, DECODE_SMOOTHING_TRUNCATE).astype(np.float32)
+        return gaussian_smooth(features, DECODE_SMOOTHING_FRAMES, DECODE_SMOOTHING_TRUNCATE).astype(np.float32)
+
+    def _detail(self) -> np.ndarray:
+        """The content's features (R, 263) minus their VAE reconstruction, what the decoder cannot give, but for the
+        trajectory's dims (the ``trajectory`` option's); cached."""
+        content = self._content
+        assert content is not None
+        if content.detail is None:
+            detail = content.features - self._decoded_features(self._motion_latent())
+            detail[:, KEEP_TRAJECTORY_DIMS] = 0.0
+            content.detail = detail.astype(np.float32)
+        return content.detail
+
+    def _decode(self, z0: np.ndarray, options: SamplingOptions) -> TransferResult:
+        """Latents (K, N, L) of the content's windows -> the motion in the content's placement: blended, smoothed,
+        ``options.detail`` of the content's detail added, the trajectory and foot lock as ``options`` say."""
+        content = self._content
+        assert content is not None
+        trajectory = options.trajectory
+        features = self._decoded_features(z0)
+        if options.detail > 0.0:
+            features += np.float32(options.detail) * self._detail()
         if trajectory == "keep":
             features[:, KEEP_TRAJECTORY_DIMS] = content.features[:, KEEP_TRAJECTORY_DIMS]
         joints = joints_from_features(features, with_final_frame=True)
@@ -433,7 +457,7 @@ class StyleTransferSession:
             joints = follow_route(joints, root_from_features(content.features))
         contacts = features[:, FOOT_CONTACTS] > CONTACT_PROBABILITY
         contacts = np.concatenate([contacts, contacts[-1:]])
-        if foot_lock:
+        if options.foot_lock:
             joints = lock_feet(joints, contacts)
         if content.placement is not None:
             joints = content.placement.to_world(joints)
@@ -490,8 +514,7 @@ def transfer_pairs(model: ModelFolder | str | Path | None, runtime: Backend | No
     options = first.options
     inputs = [session._sampling_inputs(options.replace(seed=options.seed + k)) for k, session in enumerate(sessions)]
     latents = _sample(first.backend, first.model, inputs, options, progress)
-    return [session._decode(z0, trajectory=options.trajectory, foot_lock=options.foot_lock)
-            for session, z0 in zip(sessions, latents)]  # fmt: skip
+    return [session._decode(z0, options) for session, z0 in zip(sessions, latents)]
 
 
 def guided_eps_fn(backend: Backend, guidance_input: bool, z_content: np.ndarray, style: np.ndarray,

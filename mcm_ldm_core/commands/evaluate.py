@@ -102,6 +102,7 @@ def evaluate(args: argparse.Namespace) -> dict[str, Any]:
         Evaluator,
         RowSpec,
         canonical_joints,
+        default_detail,
         default_strength,
         full_rows,
         quick_rows,
@@ -179,6 +180,8 @@ def evaluate(args: argparse.Namespace) -> dict[str, Any]:
         "bar": [asdict(item) for item in quality_bar({s["name"]: s for s in summaries})],
         "default_strength": ours_folder.config.diffusion.strength,
         "strength_rule": default_strength({s["name"]: s for s in summaries}),
+        "default_detail": ours_folder.config.diffusion.detail,
+        "detail_rule": default_detail({s["name"]: s for s in summaries}),
         "families": families,
         "cross_rig": consistency,
         "pair_clips": [

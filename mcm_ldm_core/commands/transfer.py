@@ -160,6 +160,10 @@ def add_sampling_arguments(parser: argparse.ArgumentParser, *, trajectory: bool 
                         help="inversion: the content's own latent inverted to the edit's first step (keeps its timing "
                              "and poses closely); noise: noised to it, SDEdit (more of the style on unfamiliar "
                              "motion) (default: the model's)")  # fmt: skip
+    parser.add_argument("--detail", type=float, default=None,
+                        help="share in [0, 1] of the content's own detail that the model's decoder cannot give, "
+                             "put back into the result: 1 keeps the content's small motions and poses, 0 the "
+                             "decoded motion alone (default: the model's)")  # fmt: skip
     parser.add_argument("--steps", type=int, default=None, help="DDIM sampling steps (default: the model's)")
     parser.add_argument("--seed", type=int, default=None, help="random seed (default 0)")
     if trajectory:
@@ -177,7 +181,7 @@ def sampling_options(args: argparse.Namespace, model: ModelFolder) -> SamplingOp
     try:
         return SamplingOptions.defaults(
             model.config, guidance=args.guidance, steps=args.steps, strength=args.strength, start=args.start,
-            seed=args.seed,
+            detail=args.detail, seed=args.seed,
             trajectory=getattr(args, "trajectory", None), foot_lock=foot_lock, backend=args.backend,
             device=args.device, precision=args.precision, threads=args.threads,
         ).validate(model.config)  # fmt: skip

@@ -35,7 +35,8 @@ from .networks_io import AdaINTransfer, MotionClassifiers
 from .pairs import Pair
 
 TSI_MAX_SECONDS = 10.0  # the bar's TSI is on clips up to 10 s
-SAMPLING_KEYS = ("guidance", "steps", "strength", "trajectory", "foot_lock", "precision")  # reported per model row
+# The options reported per model row.
+SAMPLING_KEYS = ("guidance", "steps", "strength", "detail", "trajectory", "foot_lock", "precision")
 RowKind = Literal["real", "content", "style", "baseline", "model"]
 KeptOutputs = dict[tuple[int, str], np.ndarray]  # (pair index, row name) -> output joints (T, 22, 3)
 
@@ -55,6 +56,7 @@ class RowSpec:
     steps: int | None = None
     strength: float | None = None
     start: str | None = None
+    detail: float | None = None
     trajectory: str | None = None
     foot_lock: bool | None = None
     precision: str | None = None  # "int8": the ONNX backend's int8 sampling graphs
@@ -62,7 +64,8 @@ class RowSpec:
     def options(self, defaults: SamplingOptions, seed: int) -> SamplingOptions:
         """This row's sampling options on top of a model's ``defaults``."""
         return defaults.replace(guidance=self.guidance, steps=self.steps, strength=self.strength, start=self.start,
-                                trajectory=self.trajectory, foot_lock=self.foot_lock, seed=seed)  # fmt: skip
+                                detail=self.detail, trajectory=self.trajectory, foot_lock=self.foot_lock,
+                                seed=seed)  # fmt: skip
 
 
 def model_row(name: str, group: str, model: str, **changes: Any) -> RowSpec:
@@ -80,12 +83,15 @@ DEFAULT_ROW = "ours (the model's defaults)"  # the shipped defaults: the row the
 STRENGTH_SWEEP = (0.5, 0.6, 0.7, 0.8, 0.9, 1.0)  # edit strengths scored to choose the default (`default_strength`)
 STRENGTH_SRA_DROP = 0.03  # the default strength may lose at most this much SRA against strength 1 ...
 STRENGTH_SRA_MIN = 0.85  # ... and must keep at least this SRA
+DETAIL_SWEEP = (0.0, 0.5, 1.0)  # content detail shares scored to choose the default (`default_detail`)
+DETAIL_SRA_DROP = 0.03  # the default detail may lose at most this much SRA against detail 0
 OURS_ROWS = (
     model_row("ours g 1.0", "ours", "ours", guidance=1.0),
     model_row(DEFAULT_ROW, "ours", "ours"),
     model_row("ours g 4.0", "ours", "ours", guidance=4.0),
     *(model_row(f"ours strength {s:g}", "ours", "ours", strength=s) for s in STRENGTH_SWEEP),
     *(model_row(f"ours start {start}", "ours", "ours", start=start) for start in STARTS),
+    *(model_row(f"ours detail {d:g}", "ours", "ours", detail=d) for d in DETAIL_SWEEP),
     model_row("ours trajectory model", "ours", "ours", trajectory="model"),
     model_row("ours trajectory free", "ours", "ours", trajectory="free"),
     model_row("ours no foot lock", "ours", "ours", foot_lock=False),
@@ -116,6 +122,15 @@ def default_strength(rows: dict[str, dict[str, Any]]) -> float | None:
     floor = max(sra[1.0] - STRENGTH_SRA_DROP, STRENGTH_SRA_MIN)
     passing = [s for s, value in sra.items() if value >= floor - 1e-9]
     return min(passing) if passing else 1.0
+
+
+def default_detail(rows: dict[str, dict[str, Any]]) -> float | None:
+    """The highest swept detail whose SRA is at least SRA at detail 0 minus `DETAIL_SRA_DROP`: the default rule
+    (results keep the most of the content's own detail that costs little of the style); None before the sweep."""
+    sra = {d: rows[f"ours detail {d:g}"]["sra"] for d in DETAIL_SWEEP if f"ours detail {d:g}" in rows}
+    if 0.0 not in sra:
+        return None
+    return max(d for d, value in sra.items() if value >= sra[0.0] - DETAIL_SRA_DROP - 1e-9)
 
 
 def quick_rows() -> list[RowSpec]:

@@ -111,15 +111,19 @@ def _root_relative(joints_m: np.ndarray) -> np.ndarray:
 
 
 def family_settings(defaults: SamplingOptions) -> dict[str, SamplingOptions]:
-    """The settings the families are scored at, by label: the model's defaults, strength 1, and the other start."""
+    """The settings the families are scored at, by label: the model's defaults, strength 1, the other start, and
+    the other end of the detail range (detail 0 when the default puts detail back, else 1)."""
     other_start = next(start for start in STARTS if start != defaults.start)
-    settings = [defaults, defaults.replace(strength=1.0), defaults.replace(start=other_start)]
+    other_detail = 0.0 if defaults.detail > 0.0 else 1.0
+    settings = [defaults, defaults.replace(strength=1.0), defaults.replace(start=other_start),
+                defaults.replace(detail=other_detail)]  # fmt: skip
     return {setting_label(options, defaults): options for options in settings}
 
 
 def setting_label(options: SamplingOptions, defaults: SamplingOptions) -> str:
-    """``"<start>, strength <S>"``, with ``(default)`` for the model's defaults."""
-    return f"{options.start}, strength {options.strength:g}" + (" (default)" if options == defaults else "")
+    """``"<start>, strength <S>, detail <D>"``, with ``(default)`` for the model's defaults."""
+    label = f"{options.start}, strength {options.strength:g}, detail {options.detail:g}"
+    return label + (" (default)" if options == defaults else "")
 
 
 def self_transfer(session: StyleTransferSession, clips: Sequence[FamilyClip], settings: dict[str, SamplingOptions]

@@ -143,6 +143,9 @@ def markdown_report(report: dict[str, Any]) -> str:
     if report.get("strength_rule") is not None:
         parts += [f"Default-strength rule (lowest swept strength with SRA >= max(SRA at 1 - 3 points, 85 %)): "
                   f"{report['strength_rule']:g} (configured default: {report['default_strength']:g}).", ""]
+    if report.get("detail_rule") is not None:
+        parts += [f"Default-detail rule (highest swept detail with SRA >= SRA at detail 0 - 3 points): "
+                  f"{report['detail_rule']:g} (configured default: {report['default_detail']:g}).", ""]
     return "\n".join(parts)
 
 

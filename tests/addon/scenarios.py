@@ -166,6 +166,11 @@ def scenario_transfer(out: dict, content: str, style: str, backend: str = "auto"
     out["live_result"] = sorted(live)
     out["live_same_action"] = walker.animation_data.action == action
     out["live_changed_keys"] = _fcurve_snapshot(action) != before
+    guided = _fcurve_snapshot(action)
+    bpy.context.scene.mcm_ldm.detail = 0.5  # the detail slider: the same re-run, from the cached conditions
+    out["live_detail_result"] = sorted(bpy.ops.mcm_ldm.update_guidance())
+    out["live_detail_changed_keys"] = _fcurve_snapshot(action) != guided
+    out["live_status"] = bpy.context.scene.mcm_ldm.status
     out["live_actions"] = sorted(a.name for a in bpy.data.actions)
 
 
@@ -384,14 +389,13 @@ def scenario_panel(out: dict, content: str) -> None:
     from mcm_ldm_core.options import SamplingOptions
 
     defaults = SamplingOptions.defaults(ModelFolder.load(None).config)  # the shipped model's
-    out["model_defaults"] = [defaults.guidance, defaults.steps, defaults.strength, defaults.start, defaults.seed,
-                             defaults.trajectory, defaults.foot_lock]  # fmt: skip
-    sampling = ("guidance", "steps", "strength", "start", "seed", "trajectory", "foot_lock")
+    sampling = ("guidance", "steps", "strength", "start", "detail", "seed", "trajectory", "foot_lock")
+    out["model_defaults"] = [getattr(defaults, name) for name in sampling]
     out["panel_defaults"] = [settings.bl_rna.properties[name].default for name in sampling]
     operator = bpy.ops.mcm_ldm.transfer_style.get_rna_type()
     out["operator_defaults"] = [operator.properties[name].default for name in sampling]
     out["update_defaults"] = [bpy.ops.mcm_ldm.update_guidance.get_rna_type().properties[name].default
-                              for name in ("guidance", "strength")]  # fmt: skip
+                              for name in ("guidance", "strength", "detail")]  # fmt: skip
     guidance = settings.bl_rna.properties["guidance"]
     out["guidance"] = [guidance.hard_min, guidance.hard_max, guidance.soft_max]
     from addon import batch

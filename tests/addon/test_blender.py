@@ -48,6 +48,8 @@ def _check_transfer(out: dict) -> None:
     assert out["skate_result"] == pytest.approx(out["skate_numpy_path"], abs=0.03)
     assert out["live_result"] == ["FINISHED"]
     assert out["live_same_action"] and out["live_changed_keys"]
+    assert out["live_detail_result"] == ["FINISHED"] and out["live_detail_changed_keys"]
+    assert out["live_status"].startswith("guidance ") and ", detail 0.50: updated in " in out["live_status"]
     assert out["live_actions"] == out["actions"]  # live guidance rewrites keys in place, no new action
 
 
@@ -130,7 +132,8 @@ def test_panel_settings_and_mapping_presets(blender_python: str, clip_paths: dic
     model = out["model_defaults"]
     for defaults in (out["panel_defaults"], out["operator_defaults"], out["batch_defaults"]):  # Blender: float32
         assert defaults == [pytest.approx(v, rel=1e-6) if isinstance(v, float) else v for v in model]
-    assert out["update_defaults"] == [pytest.approx(model[0], rel=1e-6), pytest.approx(model[2], rel=1e-6)]
+    assert out["update_defaults"] == [pytest.approx(model[0], rel=1e-6), pytest.approx(model[2], rel=1e-6),
+                                      pytest.approx(model[4], rel=1e-6)]  # guidance, strength, detail
     assert out["guidance"] == [0.0, 20.0, 6.0]  # the widest range any model allows; the slider: the shipped one's
     assert out["backends"] == ["auto", "onnx", "onnx_int8", "torch"]
     assert out["warmed_up"] == [1, 1]  # the first draw loaded the model and backend in the background
@@ -141,7 +144,8 @@ def test_panel_settings_and_mapping_presets(blender_python: str, clip_paths: dic
     assert out["style_sources"] == ["ACTION", "PRESET", "MIX"]
     assert "elderly" in out["presets"]
     for prop in ("content_object", "content_action", "style_source", "style_action", "guidance", "live", "strength",
-                 "start", "steps", "seed", "backend", "trajectory", "foot_lock", "output_name", "mcm_ldm_rest_source"):
+                 "start", "detail", "steps", "seed", "backend", "trajectory", "foot_lock", "output_name",
+                 "mcm_ldm_rest_source"):
         assert f"prop:{prop}" in out["drawn_auto"], prop
     assert "label:Detected: bandai_namco" in out["drawn_auto"]
     assert "operator:mcm_ldm.transfer_style" in out["drawn_auto"]

@@ -30,13 +30,14 @@ def shipped() -> ModelFolder:
 def test_defaults_are_the_model_configuration() -> None:
     config = shipped().config
     options = SamplingOptions.defaults(config)
-    assert (options.guidance, options.steps, options.strength, options.start) == (
+    assert (options.guidance, options.steps, options.strength, options.start, options.detail) == (
         config.diffusion.guidance, config.diffusion.sample_steps, config.diffusion.strength,
-        config.diffusion.start)  # fmt: skip
+        config.diffusion.start, config.diffusion.detail)  # fmt: skip
     assert options.validate(config) is options
     other = replace(config, diffusion=replace(config.diffusion, guidance=3.0, sample_steps=30, strength=0.7,
-                                              start="noise"))  # fmt: skip
-    assert SamplingOptions.defaults(other).replace(seed=4) == SamplingOptions(3.0, 30, 0.7, "noise", seed=4)
+                                              start="noise", detail=0.25))  # fmt: skip
+    assert SamplingOptions.defaults(other).replace(seed=4) == SamplingOptions(3.0, 30, 0.7, "noise", 0.25, seed=4)
+    assert ModelConfig().diffusion.detail == 0.0  # a model folder from before the option decodes as it did
 
 
 @pytest.mark.parametrize("command", ["transfer", "demo"])
@@ -50,6 +51,7 @@ def test_command_line_defaults_are_the_models(command: str) -> None:
     starts = replace(model, config=replace(model.config, diffusion=replace(model.config.diffusion, start="noise")))
     assert sampling_options(args, starts).start == "noise"
     assert sampling_options(build_parser().parse_args([*argv, "--start", "noise"]), model).start == "noise"
+    assert sampling_options(build_parser().parse_args([*argv, "--detail", "0.25"]), model).detail == 0.25
 
 
 def test_evaluator_and_bench_defaults_are_the_models() -> None:
@@ -100,6 +102,9 @@ def test_ranges_come_from_the_model() -> None:
         ({"strength": 0.0}, "strength must be above 0 and at most 1"),
         ({"strength": 1.5}, "strength must be above 0"),
         ({"strength": 0.01, "steps": 20}, "runs no step"),
+        ({"detail": -0.1}, "^detail must be 0 to 1, got -0.1$"),
+        ({"detail": 1.5}, "detail must be 0 to 1"),
+        ({"detail": math.nan}, "detail must be 0 to 1"),
         ({"seed": -1}, "seed must be"),
         ({"trajectory": "straight"}, "trajectory must be one of keep, model"),
         ({"start": "random"}, "^start must be one of noise, inversion, got 'random'$"),

@@ -27,6 +27,7 @@ from mcm_ldm_core.model_files import (
 )
 from mcm_ldm_core.motion import RIC_POSITIONS, Normalizer, Placement, canonicalize, features_from_joints
 from mcm_ldm_core.motion import gaussian_smooth
+from mcm_ldm_core.options import OptionsError
 from mcm_ldm_core.pipeline import (
     DECODE_SMOOTHING_FRAMES,
     DECODE_SMOOTHING_TRUNCATE,
@@ -514,8 +515,39 @@ def test_the_shipped_model_gives_a_clip_styled_as_itself_back_closest_from_its_i
         return float(np.linalg.norm((joints - joints[:, :1]) - (content - content[:, :1]), axis=-1).mean())
 
     floor = error_m(session.reconstruct().joints)
-    assert error_m(session.run(start="inversion").joints) < 1.5 * floor
-    assert error_m(session.run(start="noise").joints) > 1.5 * floor
+    assert error_m(session.run(start="inversion", detail=0.0).joints) < 1.5 * floor
+    assert error_m(session.run(start="noise", detail=0.0).joints) > 1.5 * floor
+    assert error_m(session.run(start="inversion", detail=1.0).joints) < 0.5 * floor  # what the decoder missed, back
+
+
+def test_detail_puts_back_what_the_decoder_misses_and_a_rerun_only_decodes(fake) -> None:
+    """A decoder that loses part of the motion (a constant pose offset, a damped arm swing): detail D adds D times
+    the content's features minus their reconstruction to the result; the conditions and that difference are
+    computed once per content."""
+    model, _ = fake
+
+    class LossyDecoder(FakeBackend):
+        def decode_latent(self, z):
+            decoded = super().decode_latent(z).astype(np.float64)
+            decoded[..., RIC_POSITIONS] = 0.6 * decoded[..., RIC_POSITIONS] + 0.3  # normalised units
+            return decoded.astype(np.float32)
+
+    backend = LossyDecoder(model)
+    session = StyleTransferSession(model, backend)
+    content = demo_walk(4.0)
+    session.prepare(content, "proud")
+    missed = features_from_joints(content) - session.reconstruct().features
+    assert np.abs(missed[:, RIC_POSITIONS]).max() > 0.05  # the decoder loses something to put back
+    plain = session.run(detail=0.0, steps=4, foot_lock=False)
+    encoded, decoded = backend.calls["encode_motion"], backend.calls["decode_latent"]
+    half = session.run(detail=0.5, steps=4, foot_lock=False)
+    full = session.run(detail=1.0, steps=4, foot_lock=False)
+    np.testing.assert_allclose(half.features - plain.features, 0.5 * missed, atol=1e-4)
+    np.testing.assert_allclose(full.features - plain.features, missed, atol=1e-4)
+    assert backend.calls["encode_motion"] == encoded  # nothing encoded again
+    assert backend.calls["decode_latent"] == decoded + 3  # each run's latent, and the content's own once (cached)
+    with pytest.raises(OptionsError, match="^detail must be 0 to 1, got 1.5$"):
+        session.run(detail=1.5)
 
 
 def test_the_final_frame_holds_the_last_pose_whatever_the_decoded_velocities(fake) -> None:
