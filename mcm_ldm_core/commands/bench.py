@@ -317,7 +317,7 @@ def run_bench(args: argparse.Namespace) -> int:
     labels, batches = _parse_args(args, model)
     defaults = SamplingOptions.defaults(model.config)
     settings = {"content_frames": CONTENT_FRAMES, "guidance": defaults.guidance, "strength": defaults.strength,
-                "start": defaults.start, "repeats": args.repeats,
+                "start": defaults.start, "detail": defaults.detail, "repeats": args.repeats,
                 "warmup": args.warmup, "threads": args.threads, "throughput_steps": args.throughput_steps}  # fmt: skip
     import onnxruntime
 
@@ -357,6 +357,7 @@ def format_report(report: dict) -> str:
     columns = (*STAGES, "e2e", "cpu")
     lines = [
         f"{settings['content_frames']}-frame content, guidance {settings['guidance']}, {settings['start']} start, "
+        f"detail {settings['detail']:g}, "
         f"medians of {settings['repeats']} runs; load average {machine['load_average_before']:.2f} before, "
         f"{machine['load_average_after']:.2f} after, {machine['cpus']} CPUs",
         f"{'backend':14s} {'steps':>5s} " + " ".join(f"{c + ' s':>13s}" for c in columns),
