@@ -15,10 +15,10 @@ add-on (its properties, operator and request), the Blender batch command, the ev
   style given as the style, a clip comes back as itself), for twice the network calls per step; unfamiliar motion
   (other studios') then takes less of the style.
 - ``detail``: the share D in [0, 1] of the content's own detail that the VAE does not reproduce (the content's
-  features minus their reconstruction, `StyleTransferSession.reconstruct`) added back to the result: 0 is the
-  decoded motion alone; 1 hands a clip styled with its own style back as itself, and keeps the content's small
-  motions and off-model poses (other studios' rigs) in a transfer, at the cost of some of the style's. It needs the
-  result to keep the content's timing, as the edit starts do; a re-run with another detail only decodes again.
+  features minus their reconstruction, `StyleTransferSession.reconstruct`, but for the trajectory's dims) added
+  back to the result: 0 is the decoded motion alone; 1 hands a clip styled with its own style back as itself, and
+  keeps the content's small motions and off-model poses (other studios' rigs) in a transfer. It suits results that
+  keep the content's timing, as the edit starts do. The difference is computed once per content and cached.
 - ``seed``, ``trajectory`` (``keep``: the content's exact root path; ``model``: the model's root motion on the
   content's route, its slow drift removed; ``free``: the model's root path as generated), ``foot_lock``.
 - ``backend``, ``device``, ``precision``, ``threads``: where the networks run (used when a session opens).
