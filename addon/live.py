@@ -1,5 +1,6 @@
 """Live sliders: after a transfer, a new guidance, edit strength or detail (`LIVE_OPTIONS`) re-runs only the
-denoising from the cached conditions and replaces the keys of the result action in place. Slider moves are
+denoising from the cached conditions (a new detail only the decoding: the session keeps the last latents) and
+replaces the keys of the result action in place. Slider moves are
 debounced with a timer (UI); `apply` does it at once (headless and tests, where timers never fire).
 
 Live updates sample at most `LIVE_STEPS` DDIM steps (the shipped model's default, 10, is below it), which keeps an

@@ -245,7 +245,9 @@ class StyleTransferSession:
     """Cached conditions for repeated transfers of one content with one style (e.g. a live guidance slider).
 
     ``set_content`` runs the VAE encoder and the trajectory encoder over the content's windows; ``set_style`` runs
-    the style encoder (not needed for presets and embeddings); ``run`` draws the noise, denoises and decodes only.
+    the style encoder (not needed for presets and embeddings); ``run`` draws the noise, denoises and decodes only,
+    and a run that changes only how the latents are decoded (``detail``, ``trajectory``, ``foot_lock``) decodes the
+    last run's latents again.
     """
 
     def __init__(self, model: ModelFolder | str | Path | None = None, runtime: Backend | None = None, *,
@@ -263,6 +265,7 @@ class StyleTransferSession:
         self._content: _ContentCondition | None = None
         self._style: np.ndarray | None = None
         self._encode_seconds = 0.0
+        self._last_sampling: tuple[SamplingOptions, np.ndarray] | None = None  # (its options, its latents)
 
     @property
     def window(self) -> int:
@@ -295,6 +298,7 @@ class StyleTransferSession:
         mu, logvar = self.backend.encode_motion(content_input)
         trajectory_emb = self.backend.encode_trajectory(np.ascontiguousarray(windows[..., TRAJECTORY_DIMS]))
         placement = Placement.of(joints) if joints is not None else None
+        self._last_sampling = None
         self._content = _ContentCondition(
             features=features,
             placement=placement,
@@ -358,6 +362,7 @@ class StyleTransferSession:
         """Set the style (see :meth:`style_embedding`)."""
         begin = time.perf_counter()
         self._style = self.style_embedding(style, weights)
+        self._last_sampling = None
         self._encode_seconds += time.perf_counter() - begin
 
     def prepare(self, content: MotionInput, style: StyleInput | Sequence[StyleInput],
@@ -369,18 +374,27 @@ class StyleTransferSession:
     # -- sampling -----------------------------------------------------------------------------------------------
 
     def run(self, options: SamplingOptions | None = None, *, progress: Progress | None = None,
-            **changes: object) -> TransferResult:  # fmt: skip
+            reuse_latents: bool = True, **changes: object) -> TransferResult:  # fmt: skip
         """Stylize the prepared content with ``options`` (default: the session's), changed by ``changes`` (option
         names: ``guidance``, ``steps``, ``strength``, ``start``, ``detail``, ``seed``, ``trajectory``, ``foot_lock``);
         `OptionsError` (a ValueError) for values the model does not accept. The backend options were used when the
-        session opened. Guidance 1.0 uses the conditional prediction alone (no unconditional batch)."""
+        session opened. Guidance 1.0 uses the conditional prediction alone (no unconditional batch).
+
+        With ``reuse_latents``, a run whose sampling options (all but ``detail``, ``trajectory``, ``foot_lock``) are
+        the last run's, on the same conditions, decodes the last run's latents again (the same result, no
+        denoising: a detail or trajectory slider); ``reuse_latents=False`` always samples (timings)."""
         if self._content is None or self._style is None:
             raise RuntimeError("call prepare() (or set_content() and set_style()) before run()")
         options = (options or self.options).replace(**changes).validate(self.model.config)
         seconds = {"prepare": self._encode_seconds}
         self._encode_seconds = 0.0
         begin = time.perf_counter()
-        z0 = _sample(self.backend, self.model, [self._sampling_inputs(options)], options, progress)[0]
+        sampling = _sampling_part(options)
+        if reuse_latents and self._last_sampling is not None and self._last_sampling[0] == sampling:
+            z0 = self._last_sampling[1]
+        else:
+            z0 = _sample(self.backend, self.model, [self._sampling_inputs(options)], options, progress)[0]
+            self._last_sampling = (sampling, z0)
         seconds["denoise"] = time.perf_counter() - begin
         begin = time.perf_counter()
         result = self._decode(z0, options)
@@ -464,6 +478,12 @@ class StyleTransferSession:
         if content.treadmill is not None:  # back in place, as the content was
             joints = joints - content.treadmill[: len(joints), None].astype(np.float32)
         return TransferResult(features=features, joints=joints.astype(np.float32), contacts=contacts)
+
+
+def _sampling_part(options: SamplingOptions) -> SamplingOptions:
+    """``options`` with the decoding's options (``detail``, ``trajectory``, ``foot_lock``) at fixed values: two runs
+    whose sampling parts are equal denoise to the same latents."""
+    return options.replace(detail=0.0, trajectory="keep", foot_lock=False)
 
 
 @dataclass

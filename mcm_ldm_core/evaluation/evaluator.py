@@ -276,5 +276,5 @@ class Evaluator:
         options = spec.options(session.options, self.seed + pair.index)
         if row.options is None:
             row.options = options
-        result = session.run(options)
+        result = session.run(options, reuse_latents=False)  # every row's time is a whole transfer's
         return result.joints, prepared[key] + time.perf_counter() - begin

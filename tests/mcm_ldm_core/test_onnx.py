@@ -281,6 +281,6 @@ def test_large_batches_run_in_chunks_with_the_same_result(tiny_half: Path, monke
     real_run = session.backend._sessions["denoiser"].run
     monkeypatch.setattr(session.backend._sessions["denoiser"], "run", lambda out, feeds: calls.append(
         len(next(iter(feeds.values())))) or real_run(out, feeds))  # fmt: skip
-    chunked = session.run(seed=1, steps=3).joints
+    chunked = session.run(seed=1, steps=3, reuse_latents=False).joints
     assert calls and max(calls) <= 3
     np.testing.assert_array_equal(chunked, whole)

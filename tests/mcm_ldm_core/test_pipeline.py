@@ -498,7 +498,7 @@ def test_an_inversion_runs_each_step_twice_with_the_contents_own_style_encoded_o
     noised = session.run(strength=0.5, steps=10, start="noise")
     assert backend.calls["predict_noise"] - calls == 5 and backend.calls["embed_style"] == styles
     inverted = session.run(strength=0.5, steps=10, start="inversion")
-    session.run(strength=0.5, steps=10, start="inversion")
+    session.run(strength=0.5, steps=10, start="inversion", seed=1)
     assert backend.calls["predict_noise"] - calls == 5 + 2 * 10  # up and down the 5 steps, twice
     assert backend.calls["embed_style"] == styles + 1  # the content's own style, then cached
     assert not np.allclose(inverted.joints, noised.joints)
@@ -523,7 +523,7 @@ def test_the_shipped_model_gives_a_clip_styled_as_itself_back_closest_from_its_i
 def test_detail_puts_back_what_the_decoder_misses_and_a_rerun_only_decodes(fake) -> None:
     """A decoder that loses part of the motion (a constant pose offset, a damped arm swing): detail D adds D times
     the content's features minus their reconstruction to the result; the conditions and that difference are
-    computed once per content."""
+    computed once per content, and a run that changes only the decoding's options does not denoise again."""
     model, _ = fake
 
     class LossyDecoder(FakeBackend):
@@ -539,13 +539,21 @@ def test_detail_puts_back_what_the_decoder_misses_and_a_rerun_only_decodes(fake)
     missed = features_from_joints(content) - session.reconstruct().features
     assert np.abs(missed[:, RIC_POSITIONS]).max() > 0.05  # the decoder loses something to put back
     plain = session.run(detail=0.0, steps=4, foot_lock=False)
-    encoded, decoded = backend.calls["encode_motion"], backend.calls["decode_latent"]
+    encoded, decoded, denoised = (backend.calls[name] for name in ("encode_motion", "decode_latent", "predict_noise"))
     half = session.run(detail=0.5, steps=4, foot_lock=False)
     full = session.run(detail=1.0, steps=4, foot_lock=False)
     np.testing.assert_allclose(half.features - plain.features, 0.5 * missed, atol=1e-4)
     np.testing.assert_allclose(full.features - plain.features, missed, atol=1e-4)
     assert backend.calls["encode_motion"] == encoded  # nothing encoded again
     assert backend.calls["decode_latent"] == decoded + 3  # each run's latent, and the content's own once (cached)
+    assert backend.calls["predict_noise"] == denoised and full.seconds["denoise"] < 1e-3  # the last latents again
+    session.run(detail=1.0, steps=4, foot_lock=False, seed=1)
+    assert backend.calls["predict_noise"] == denoised + 4  # another seed: sampled again
+    again = session.run(detail=1.0, steps=4, foot_lock=False, seed=1, reuse_latents=False)
+    assert backend.calls["predict_noise"] == denoised + 8 and again.seconds["denoise"] > 0.0  # asked to sample
+    session.set_style("elderly")
+    session.run(detail=1.0, steps=4, foot_lock=False, seed=1)
+    assert backend.calls["predict_noise"] == denoised + 12  # another style: sampled again
     with pytest.raises(OptionsError, match="^detail must be 0 to 1, got 1.5$"):
         session.run(detail=1.5)
 
