@@ -323,7 +323,8 @@ def compute(job: Job, progress: Progress | None = None) -> TransferResult:
 
 
 def rerun(job: Job, options: SamplingOptions) -> TransferResult:
-    """Denoise again from the cached conditions with other options (the live sliders: guidance, strength)."""
+    """Run again from the cached conditions with other options (the live sliders: guidance, strength, detail; a
+    run that changes only the detail decodes the last latents again)."""
     try:
         return job.session.run(options)
     except ValueError as error:

@@ -1,11 +1,11 @@
 """Live sliders: after a transfer, a new guidance, edit strength or detail (`LIVE_OPTIONS`) re-runs only the
 denoising from the cached conditions (a new detail only the decoding: the session keeps the last latents) and
-replaces the keys of the result action in place. Slider moves are
-debounced with a timer (UI); `apply` does it at once (headless and tests, where timers never fire).
+replaces the keys of the result action in place. Slider moves are debounced with a timer (UI); `apply` does it at
+once (headless and tests, where timers never fire).
 
-Live updates sample at most `LIVE_STEPS` DDIM steps (the shipped model's default, 10, is below it), which keeps an
-update of a 10 s clip under a second on two cores whatever the panel's step count; run Transfer Style again for
-a larger one.
+Live updates at another guidance or strength than the transfer's sample at most `LIVE_STEPS` DDIM steps (the
+shipped model's default, 10, is below it), which keeps an update of a 10 s clip under a second on two cores whatever
+the panel's step count; run Transfer Style again for a larger one.
 
 Only names and numpy arrays are kept between calls (no Blender structs, which undo or a file load would free).
 """
@@ -56,9 +56,11 @@ def apply(scene_name: str, guidance: float, strength: float, detail: float) -> f
     if not has_result(scene_name):
         raise transfer_job.TransferError("no transfer to update yet: run Transfer Style first")
     job, action_name = _last[scene_name]
-    options = job.request.options
-    options = options.replace(guidance=guidance, strength=strength, detail=detail,
-                              steps=min(options.steps, LIVE_STEPS))  # fmt: skip
+    requested = job.request.options
+    # At the transfer's own guidance and strength, its own steps: a detail move then only decodes its latents again.
+    as_requested = (guidance, strength) == (requested.guidance, requested.strength)
+    steps = requested.steps if as_requested else min(requested.steps, LIVE_STEPS)
+    options = requested.replace(guidance=guidance, strength=strength, detail=detail, steps=steps)
     result = transfer_job.rerun(job, options)
     transfer_job.update_result(job, result, bpy.data.actions[action_name])
     return time.perf_counter() - begin

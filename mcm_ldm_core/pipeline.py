@@ -17,7 +17,8 @@ there are no seams in the trajectory either. The recovered joints get SMPL-22's 
 Trajectory ``"keep"`` copies the content's root yaw velocity, root x/z velocity (dims 0..2, exactly the
 trajectory condition) and the root's local x/z velocity (dims 193, 195) into the output features before the joints
 are recovered: the output's root path and heading are the content's exactly (up to float32), while the root height
-and the whole body around the root stay the model's. ``"model"`` keeps the model's own root dims, and then moves
+and the whole body around the root stay the model's (plus ``detail`` times what the VAE misses of the content's,
+`StyleTransferSession._detail`). ``"model"`` keeps the model's own root dims, and then moves
 the recovered joints along the content's route (`~mcm_ldm_core.route.follow_route`: the path's slow drift from
 the content's removed, its sway and heading kept); ``"free"`` leaves the model's root path as decoded, drift and all.
 
@@ -206,7 +207,8 @@ class TransferResult:
     joints: ``(T, 22, 3)`` metres at 20 fps, foot-locked when asked, in the content's world placement when the
         content was given as joints (canonical when it was given as features).
     contacts: ``(T, 4)`` bool predicted foot contacts (left ankle, left foot, right ankle, right foot): the decoded
-        contact dims above 0.5, the last row repeated for the final frame.
+        contact dims (with the content's detail added, as every dim) above 0.5, the last row repeated for the final
+        frame.
     seconds: wall time per stage (``prepare`` for the encoders, 0 when cached; ``denoise``, ``decode``, ``total``).
     """
 

@@ -106,7 +106,7 @@ def main() -> None:
     transfer_job.write_result(job, result)
     write_s = time.perf_counter() - begin - read_s - infer_s
     live.remember(scene.name, job, job.output_name)
-    live_s = min(live.apply(scene.name, g, settings.strength) for g in (3.0, 3.5, 4.0))
+    live_s = min(live.apply(scene.name, g, settings.strength, settings.detail) for g in (3.0, 3.5, 4.0))
 
     runtime = job.session.backend
     backend = f"{type(runtime).__name__} {runtime.precision}, {getattr(runtime, 'threads', '?')} inference threads"

@@ -276,5 +276,6 @@ class Evaluator:
         options = spec.options(session.options, self.seed + pair.index)
         if row.options is None:
             row.options = options
-        result = session.run(options, reuse_latents=False)  # every row's time is a whole transfer's
+        # Every row samples (its time is a whole transfer's; the content's detail, decoded once, is cached).
+        result = session.run(options, reuse_latents=False)
         return result.joints, prepared[key] + time.perf_counter() - begin

@@ -3,8 +3,9 @@
 Self-transfer gives a clip as its own content and style: a model that understands the content hands back nearly the
 same motion. Its figure is the root-relative joint error (mm, 20 fps) against the content, over all joints, the
 wrists (20, 21) and the feet (7, 8, 10, 11), and the share of (frame, foot joint) contact labels that agree with
-the content's (DESIGN.md §6), at the model's defaults, at strength 1 and with the other start (`family_settings`);
-beside it the VAE's own reconstruction error, the floor no transfer can go below. Cross-family style transfer:
+the content's (DESIGN.md §6), at the model's defaults, at strength 1, with the other start and at the other end of
+the detail range (`family_settings`); beside it the VAE's own reconstruction error, the floor no transfer without
+the content's detail (``detail`` 0) can go below. Cross-family style transfer:
 content from a family's clips, style from Bandai Namco validation clips; SRA by the style classifier, and the
 results' distance from their contents.
 

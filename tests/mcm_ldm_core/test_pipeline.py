@@ -395,7 +395,7 @@ def test_tiny_model_is_deterministic_and_guidance_one_is_conditional(tiny_model:
     session = StyleTransferSession(tiny_model, device="cpu")
     session.prepare(demo_walk(), [demo_walk(2.0), "elderly"], [0.5, 0.5])
     a = session.run(guidance=2.5, seed=3, steps=5)
-    b = session.run(guidance=2.5, seed=3, steps=5)
+    b = session.run(guidance=2.5, seed=3, steps=5, reuse_latents=False)  # sampled again, not the last latents
     c = session.run(guidance=2.5, seed=4, steps=5)
     np.testing.assert_array_equal(a.features, b.features)
     np.testing.assert_array_equal(a.joints, b.joints)
