@@ -160,19 +160,25 @@ def self_transfer(session: StyleTransferSession, clips: Sequence[FamilyClip], se
 def cross_family(session: StyleTransferSession, contents: Sequence[FamilyClip], styles: Sequence[EvalClip],
                  clips: ClipSource, classifiers: MotionClassifiers, options: SamplingOptions) -> dict[str, float]:
     """Contents of one family styled by Bandai clips (the k-th content with the k-th style, cycling, seed k): the
-    SRA by the style classifier (``sra``), and how far the results are from their contents (``content_mm``: mean
+    SRA by the style classifier (``sra``); how far the results are from their contents (``content_mm``: mean
     root-relative joint distance): a result can take the style by dropping the content's motion for a familiar one,
-    and this says whether it did."""
-    predicted, target, distance = [], [], []
+    and this says whether it did; and the share of results the classifier gives the style it gives their content
+    (``kept_own_style``, over the pairs whose target is another style; None when there is none): what a result
+    that took no style scores (a copy of the content: 1)."""
+    predicted, target, own, distance = [], [], [], []
     for k, content in enumerate(contents):
         style = styles[k % len(styles)]
         session.prepare(content.features, clips.features(style))
         result = session.run(options.replace(seed=k))
+        content_joints = canonical_joints(content.features)
         predicted.append(classifiers.classify(result.joints).style)
         target.append(style.style)
-        content_joints = _root_relative(canonical_joints(content.features))
-        distance.append(float(np.linalg.norm(_root_relative(result.joints) - content_joints, axis=-1).mean()))
-    return {"sra": accuracy(np.array(predicted), np.array(target)), "content_mm": 1000 * float(np.mean(distance))}
+        own.append(classifiers.classify(content_joints).style)
+        distance.append(float(np.linalg.norm(_root_relative(result.joints) - _root_relative(content_joints),
+                                             axis=-1).mean()))  # fmt: skip
+    restyled = [p == o for p, t, o in zip(predicted, target, own) if t != o]
+    return {"sra": accuracy(np.array(predicted), np.array(target)), "content_mm": 1000 * float(np.mean(distance)),
+            "kept_own_style": float(np.mean(restyled)) if restyled else None}  # fmt: skip
 
 
 def same_motion_pairs(folder: Path | None) -> list[tuple[ClipKey, ClipKey]]:
@@ -240,7 +246,8 @@ def evaluate_families(session: StyleTransferSession, clips: ClipSource, classifi
             for label, options in settings.items():
                 figures = cross_family(session, members, styles, clips, classifiers, options)
                 entry["settings"][label].update(cross_family_sra=figures["sra"],
-                                                cross_family_content_mm=figures["content_mm"])  # fmt: skip
+                                                cross_family_content_mm=figures["content_mm"],
+                                                cross_family_kept_own_style=figures["kept_own_style"])  # fmt: skip
         entry["names"] = [c.name for c in members]
         report[family] = entry
     known = {(c.family, c.name): c for members in families.values() for c in members}

@@ -87,10 +87,12 @@ def markdown_bar(items: Sequence[BarItem]) -> str:
 
 def markdown_families(families: dict[str, dict[str, Any]]) -> str:
     """Per rig family and setting: self-transfer (mm, root-relative, 20 fps) beside the VAE floor, contact
-    agreement, and cross-family style transfer (SRA, and the results' distance from their contents)."""
+    agreement, and cross-family style transfer (SRA, the results' distance from their contents, and the share of
+    results classified with their content's own style)."""
     lines = ["| family | clips | VAE floor mean / wrists / feet | setting | self-transfer mean / wrists / feet | "
-             "contact agreement | cross-family SRA | cross-family result from content (mm) |",
-             "|---|---:|---|---|---|---:|---:|---:|"]  # fmt: skip
+             "contact agreement | cross-family SRA | cross-family result from content (mm) | "
+             "cross-family results in the content's own style |",
+             "|---|---:|---|---|---|---:|---:|---:|---:|"]  # fmt: skip
     for family, entry in families.items():
         floor = entry["vae_floor"]
         floor_text = f"{floor['mean_mm']:.0f} / {floor['wrists_mm']:.0f} / {floor['feet_mm']:.0f}"
@@ -99,7 +101,8 @@ def markdown_families(families: dict[str, dict[str, Any]]) -> str:
             lines.append(f"| {family} | {entry['clips']} | {floor_text} | {label} | "
                          f"{figures['mean_mm']:.0f} / {figures['wrists_mm']:.0f} / {figures['feet_mm']:.0f} | "
                          f"{_fmt(figures['contact_agreement'], True)} | {_fmt(figures.get('cross_family_sra'), True)}"
-                         f" | {'-' if apart is None else f'{apart:.0f}'} |")  # fmt: skip
+                         f" | {'-' if apart is None else f'{apart:.0f}'}"
+                         f" | {_fmt(figures.get('cross_family_kept_own_style'), True)} |")  # fmt: skip
     return "\n".join(lines)
 
 

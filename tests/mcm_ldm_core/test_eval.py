@@ -352,3 +352,35 @@ def test_ablation_switches_drop_their_modules_and_leave_the_default_alone() -> N
     shift = torch.randn(1, 1, latent)
     torch.testing.assert_close(full(z, t, zc, style, traj), full(z, t, zc + shift, style, traj), atol=1e-4, rtol=1e-4)
     assert not torch.allclose(no_remover(z, t, zc, style, traj), no_remover(z, t, zc + shift, style, traj), atol=1e-3)
+
+
+def test_cross_family_counts_the_results_left_in_their_contents_own_style() -> None:
+    """A session that hands every content back unchanged (it takes no style): SRA only where the target is the
+    content's own style, 0 mm from the contents, and every other result still in its content's own style."""
+    from types import SimpleNamespace
+
+    from mcm_ldm_core.demo_clip import demo_walk
+    from mcm_ldm_core.evaluation.evaluator import canonical_joints
+    from mcm_ldm_core.evaluation.families import FamilyClip, cross_family
+    from mcm_ldm_core.motion import features_from_joints
+
+    class ContentCopy:
+        def prepare(self, content: np.ndarray, style: object) -> None:
+            self.content = content
+
+        def run(self, options: object) -> SimpleNamespace:
+            return SimpleNamespace(joints=canonical_joints(self.content))
+
+    class ByLength:  # the style a classifier sees: "active" for clips over 4 s, else "elderly"
+        def classify(self, joints: np.ndarray) -> SimpleNamespace:
+            return SimpleNamespace(style="active" if len(joints) > 80 else "elderly")
+
+    contents = [FamilyClip("cmu31", f"c{k}", features_from_joints(demo_walk(duration_s=d)))
+                for k, d in enumerate((3.0, 5.0, 3.0))]  # own styles: elderly, active, elderly
+    styles = [SimpleNamespace(style=s) for s in ("active", "active", "elderly")]  # targets: a miss, two hits
+    clips = SimpleNamespace(features=lambda style: None)
+    options = SimpleNamespace(replace=lambda **changes: changes)
+    figures = cross_family(ContentCopy(), contents, styles, clips, ByLength(), options)
+    assert figures["sra"] == pytest.approx(2 / 3)
+    assert figures["content_mm"] < 0.5
+    assert figures["kept_own_style"] == 1.0  # the one pair that asked for another style did not get it
